@@ -1,0 +1,13 @@
+"""The typed errors of tde. Every error caused by untrusted input derives from
+:class:`TdeError`, so callers (the CLI, the runtime loops) catch one class,
+log it and count it, and never see a raw exception from bad bytes or files."""
+
+from __future__ import annotations
+
+
+class TdeError(Exception):
+    """Base class of every input error tde raises on purpose."""
+
+
+class UserError(TdeError):
+    """A problem with a command-line flag or argument."""

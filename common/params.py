@@ -1,0 +1,180 @@
+"""Every parameter of the paper, with its default, in one frozen config type.
+
+Section "Experiments" of the paper fixes: a = 0.025, eps = 0.501 (Eq. cell_cost),
+v = 3.33 (Eq. path_weights), gamma = 0.9 (Eq. value_function), beta = 0.9 and
+lambda(theta) = 0.05 k^theta (Eq. encoder), n_m = 24 and n_a = 4 (Eq. bit_abstr),
+an Actor view of 5 x 5, a Sensor view of 7 x 7, T = 60 Sensor steps, start
+(6, 29) and goal (43, 25) as ``(row, col)`` (see :mod:`common.grid`).
+
+The remaining fields are choices the paper leaves open; each is documented on
+its field. ``Params.from_mapping`` validates every field and names the field in
+its error; ``load_params`` reads a TOML file (a ``[params]`` table or top level).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from common.errors import TdeError
+from common.grid import Cell
+
+
+class ConfigError(TdeError, ValueError):
+    """A configuration value is invalid; the message names the file and the field."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Params:
+    """Paper parameters (defaults from the paper's section "Experiments")."""
+
+    # Eq. (cell_cost): movement penalty a and obstacle threshold eps.
+    a: float = 0.025
+    eps: float = 0.501
+    # Eq. (path_weights): width v of the region of interest around pi*_t, in cells^2.
+    v: float = 3.33
+    # Eq. (value_function): discount factor.
+    gamma: float = 0.9
+    # Eq. (encoder): trade-off beta and lambda(theta) = lambda_per_cell * k^theta.
+    beta: float = 0.9
+    lambda_per_cell: float = 0.05
+    # Eq. (bit_abstr): bits per compressed cell (mean + variance) and per template index.
+    n_m: int = 24
+    n_a: int = 4
+    # Robots' views (odd side lengths, in cells).
+    actor_view: int = 5
+    sensor_view: int = 7
+    # Number of Sensor steps T (the Sensors send at t = 0..T, i.e. T + 1 messages).
+    T: int = 60
+    # Actor start and goal, (row, col).
+    start: Cell = (6, 29)
+    goal: Cell = (43, 25)
+    # MDP neighbourhood radius l (Chebyshev distance, in cells).
+    ell: int = 1
+    # Actor action set: 4 (up, down, left, right) or 8 (plus diagonals).
+    connectivity: int = 4
+    # Value-iteration stopping tolerance on the sup-norm of the value update.
+    vi_tol: float = 1e-6
+    # Actor step cap: an episode that has not reached the goal by then is a failure.
+    max_actor_steps: int = 1000
+    # Transmit the variance V (False: the AS baseline / Scenario 2, n_m halved).
+    transmit_variance: bool = True
+    # Quantise payload values as the codec does (False: the paper's exact model).
+    quantised: bool = True
+
+    def __post_init__(self) -> None:
+        _check(self)
+
+    # -- derived -------------------------------------------------------------
+    @property
+    def bits_per_value(self) -> int:
+        """Bits per transmitted scalar: n_m / 2 (mean and variance each)."""
+        return self.n_m // 2
+
+    def n_theta(self, k: int) -> int:
+        """Eq. (bit_abstr): n^theta = k n_m + n_a, with n_m halved when V is not sent."""
+        n_m = self.n_m if self.transmit_variance else self.n_m // 2
+        return k * n_m + self.n_a
+
+    def lam(self, k: int) -> float:
+        """Communication cost lambda(theta) = lambda_per_cell * k^theta (Eq. encoder)."""
+        return self.lambda_per_cell * k
+
+    def replace(self, **changes: Any) -> Params:
+        return dataclasses.replace(self, **changes)
+
+    # -- loading -------------------------------------------------------------
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], *, source: str = "<mapping>") -> Params:
+        """Build from a mapping (e.g. a TOML table), naming ``source`` and the field in errors."""
+        known = {f.name: f for f in fields(cls)}
+        kwargs: dict[str, Any] = {}
+        for key, value in data.items():
+            if key not in known:
+                raise ConfigError(
+                    f"{source}: unknown parameter {key!r} (known: {', '.join(sorted(known))})"
+                )
+            kwargs[key] = _coerce(source, key, known[key].type, value)
+        try:
+            return cls(**kwargs)
+        except ConfigError as e:
+            raise ConfigError(f"{source}: {e}") from None
+
+
+def load_params(path: str | Path, *, table: str = "params") -> Params:
+    """Read :class:`Params` from a TOML file: the ``[table]`` table if present, else top level."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    section = data.get(table, data)
+    if not isinstance(section, dict):
+        raise ConfigError(f"{path}: [{table}] must be a table")
+    return Params.from_mapping(section, source=str(path))
+
+
+_INT_FIELDS = {"n_m", "n_a", "actor_view", "sensor_view", "T", "ell", "connectivity",
+               "max_actor_steps"}
+_BOOL_FIELDS = {"transmit_variance", "quantised"}
+_CELL_FIELDS = {"start", "goal"}
+
+
+def _coerce(source: str, key: str, _type: object, value: Any) -> Any:
+    if key in _BOOL_FIELDS:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{source}: field {key!r} must be true or false, got {value!r}")
+        return value
+    if key in _CELL_FIELDS:
+        if (
+            not isinstance(value, list | tuple)
+            or len(value) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+        ):
+            raise ConfigError(f"{source}: field {key!r} must be [row, col] integers, got {value!r}")
+        return (int(value[0]), int(value[1]))
+    if key in _INT_FIELDS:
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ConfigError(f"{source}: field {key!r} must be an integer, got {value!r}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{source}: field {key!r} must be a number, got {value!r}")
+    return float(value)
+
+
+def _check(p: Params) -> None:
+    def need(ok: bool, name: str, what: str) -> None:
+        if not ok:
+            raise ConfigError(f"field {name!r} {what}, got {getattr(p, name)!r}")
+
+    for name in ("a", "eps", "v", "gamma", "beta", "lambda_per_cell", "vi_tol"):
+        need(math.isfinite(getattr(p, name)), name, "must be finite")
+    need(p.a >= 0, "a", "must be >= 0")
+    need(0 <= p.eps <= 1, "eps", "must lie in [0, 1]")
+    need(p.v > 0, "v", "must be > 0")
+    need(0 < p.gamma < 1, "gamma", "must lie in (0, 1)")
+    need(0 <= p.beta <= 1, "beta", "must lie in [0, 1]")
+    need(p.lambda_per_cell >= 0, "lambda_per_cell", "must be >= 0")
+    need(p.n_m >= 2 and p.n_m % 2 == 0 and p.n_m <= 64, "n_m", "must be an even integer in [2, 64]")
+    need(1 <= p.n_a <= 16, "n_a", "must be an integer in [1, 16]")
+    for name in ("actor_view", "sensor_view"):
+        need(getattr(p, name) >= 1 and getattr(p, name) % 2 == 1, name, "must be an odd integer >= 1")
+    need(p.T >= 0, "T", "must be >= 0")
+    need(p.ell >= 0, "ell", "must be >= 0")
+    need(p.connectivity in (4, 8), "connectivity", "must be 4 or 8")
+    need(0 < p.vi_tol < 1, "vi_tol", "must lie in (0, 1)")
+    need(p.max_actor_steps >= 1, "max_actor_steps", "must be >= 1")
+    for name in ("start", "goal"):
+        c = getattr(p, name)
+        need(isinstance(c, tuple) and len(c) == 2 and min(c) >= 0, name, "must be a (row, col) >= 0")
+
+
+DEFAULT_PARAMS = Params()
+__all__ = ["DEFAULT_PARAMS", "ConfigError", "Params", "load_params"]
