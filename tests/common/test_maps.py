@@ -1,0 +1,601 @@
+"""Tests of common.maps: loaders, resampling, the default map, cells and start/goal checks.
+
+Reference results come from hand-worked examples of the format definitions and
+from slow, independent formulations (per-pixel map_server rule, exact-fraction
+overlap loops, breadth-first search, a separate DEM slope pipeline).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from common.errors import TdeError
+from common.grid import GridMap, MapError
+from common.maps import (
+    SLOPE_OBSTACLE_DEG,
+    block_mean,
+    check_start_goal,
+    default_map,
+    load_map,
+    load_movingai_map,
+    load_npy_map,
+    load_ros_map,
+    parse_cell,
+    parse_pgm,
+    resample,
+)
+
+SHARED_MAPS = Path(__file__).resolve().parents[2].parent / "shared" / "maps"
+EPS = 0.501
+START, GOAL = (6, 29), (43, 25)
+FUZZ = settings(derandomize=True, deadline=None, max_examples=150,
+                suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+# -- helpers -------------------------------------------------------------------
+def pgm_bytes(pixels: np.ndarray, maxval: int = 255, kind: str = "P5",
+              comment: bool = True) -> bytes:
+    h, w = pixels.shape
+    head = f"{kind}\n" + ("# written by a test\n" if comment else "") + f"{w} {h}\n{maxval}\n"
+    if kind == "P2":
+        body = "\n".join(" ".join(str(int(v)) for v in row) for row in pixels) + "\n"
+        return head.encode() + body.encode()
+    dtype = np.uint8 if maxval < 256 else np.dtype(">u2")
+    return head.encode() + pixels.astype(dtype).tobytes()
+
+
+YAML_OK = {"image": "m.pgm", "resolution": "0.05", "origin": "[-10.0, -10.0, 0.0]",
+           "negate": "0", "occupied_thresh": "0.65", "free_thresh": "0.196"}
+
+
+def write_ros(tmp: Path, pixels: np.ndarray | None, *, maxval: int = 255, kind: str = "P5",
+              image_bytes: bytes | None = None, **fields: str | None) -> Path:
+    """A YAML + PGM pair in tmp; ``field=None`` drops a key, ``field=...`` overrides it."""
+    cfg = {**YAML_OK, **fields}
+    text = "".join(f"{k}: {v}\n" for k, v in cfg.items() if v is not None)
+    (tmp / "map.yaml").write_text(text)
+    data = image_bytes if image_bytes is not None else pgm_bytes(pixels, maxval, kind)
+    (tmp / (_unq(cfg.get("image") or "") or "m.pgm")).write_bytes(data)
+    return tmp / "map.yaml"
+
+
+def _unq(s: str) -> str:
+    return s.strip("'\"")
+
+
+def ref_ros_cell(pixel: int, maxval: int, negate: bool, occ: float, free: float, mode: str,
+                 unknown: float) -> float:
+    """map_server's rule for one pixel, written out as its C++ reads."""
+    if negate:
+        pixel = maxval - pixel
+    if mode == "raw":
+        return unknown if pixel == 255 else pixel / 100
+    p = (maxval - pixel) / maxval
+    if p > occ:
+        return 1.0
+    if p < free:
+        return 0.0
+    return unknown if mode == "trinary" else (p - free) / (occ - free)
+
+
+def slow_resample(a: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Exact area-weighted means with Fractions: each target cell over the source area it covers."""
+    H, W = a.shape
+    out = np.zeros((h, w))
+    for i in range(h):
+        r_lo, r_hi = Fraction(i * H, h), Fraction((i + 1) * H, h)
+        for k in range(w):
+            c_lo, c_hi = Fraction(k * W, w), Fraction((k + 1) * W, w)
+            total, area = Fraction(0), Fraction(0)
+            for r in range(H):
+                dr = min(r_hi, r + 1) - max(r_lo, r)
+                if dr <= 0:
+                    continue
+                for c in range(W):
+                    dc = min(c_hi, c + 1) - max(c_lo, c)
+                    if dc > 0:
+                        total += Fraction(float(a[r, c])) * dr * dc
+                        area += dr * dc
+            out[i, k] = float(total / area)
+    return out
+
+
+def bfs_length(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> int | None:
+    """Moves on a shortest 4-connected path through ``free`` cells, None if none."""
+    dist = {start: 0}
+    queue = deque([start])
+    while queue:
+        r, c = queue.popleft()
+        if (r, c) == goal:
+            return dist[(r, c)]
+        for nxt in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
+            if (0 <= nxt[0] < free.shape[0] and 0 <= nxt[1] < free.shape[1]
+                    and free[nxt] and nxt not in dist):
+                dist[nxt] = dist[(r, c)] + 1
+                queue.append(nxt)
+    return None
+
+
+def assert_map_error(fn, *args, names: str | Path, match: str, **kwargs) -> None:
+    with pytest.raises(MapError) as info:
+        fn(*args, **kwargs)
+    assert str(names) in str(info.value), info.value
+    assert match in str(info.value), info.value
+    assert isinstance(info.value, TdeError)
+
+
+# -- ROS map_server --------------------------------------------------------------
+# pixel: 0 black, 254, 205 (turtlebot's unknown grey), 100, 255 white
+PIX = np.array([[0, 254, 205], [100, 255, 160]])
+
+
+def test_ros_trinary_hand_worked(tmp_path: Path) -> None:
+    # p = (255 - pixel)/255: 1.0 occ, 0.0039 free, 0.19608 (> 0.196) unknown, 0.608 unknown,
+    # 0 free, 0.3725 unknown.
+    g = load_ros_map(write_ros(tmp_path, PIX))
+    np.testing.assert_array_equal(g.values, [[1.0, 0.0, 0.5], [0.5, 0.0, 0.5]])
+    assert load_ros_map(tmp_path / "map.yaml", unknown=0.3).values[0, 2] == 0.3
+
+
+def test_ros_negate_and_scale_hand_worked(tmp_path: Path) -> None:
+    # negate: p = pixel/255: 0 free, 0.996 occ, 0.804 occ, 0.392 unknown, 1 occ, 0.627 unknown
+    g = load_ros_map(write_ros(tmp_path, PIX, negate="1"))
+    np.testing.assert_array_equal(g.values, [[0.0, 1.0, 1.0], [0.5, 1.0, 0.5]])
+    g = load_ros_map(write_ros(tmp_path, PIX, mode="scale"))
+    p100, p160 = 155 / 255, 95 / 255
+    np.testing.assert_allclose(g.values, [[1.0, 0.0, (50 / 255 - 0.196) / (0.65 - 0.196)],
+                                          [(p100 - 0.196) / 0.454, 0.0, (p160 - 0.196) / 0.454]])
+
+
+def test_ros_thresholds_are_strict(tmp_path: Path) -> None:
+    # maxval 4: p = (4 - pixel)/4 = 1, .75, .5, .25, 0 exactly; p == occupied_thresh is not
+    # occupied and p == free_thresh is not free (map_server's '>' and '<').
+    px = np.array([[0, 1, 2, 3, 4]])
+    path = write_ros(tmp_path, px, maxval=4, occupied_thresh="0.75", free_thresh="0.25")
+    np.testing.assert_array_equal(load_map(path, unknown=0.5).values, [[1, 0.5, 0.5, 0.5, 0]])
+    path = write_ros(tmp_path, px, maxval=4, occupied_thresh="0.75", free_thresh="0.25",
+                     mode="scale")
+    np.testing.assert_array_equal(load_map(path).values, [[1, 1, 0.5, 0, 0]])
+
+
+def test_ros_raw_mode(tmp_path: Path) -> None:
+    g = load_ros_map(write_ros(tmp_path, np.array([[0, 50, 100, 255]]), mode="raw"), unknown=0.25)
+    np.testing.assert_array_equal(g.values, [[0.0, 0.5, 1.0, 0.25]])
+    assert_map_error(load_ros_map, write_ros(tmp_path, np.array([[0, 101]]), mode="raw"),
+                     names="m.pgm", match="row 0, col 1 is 101")
+
+
+@FUZZ
+@given(hnp.arrays(np.int64, hnp.array_shapes(min_dims=2, max_dims=2, max_side=6),
+                  elements=st.integers(0, 255)),
+       st.booleans(), st.sampled_from(["trinary", "scale", "raw"]), st.sampled_from(["P5", "P2"]),
+       st.sampled_from([255, 1000]))
+def test_ros_matches_per_pixel_rule(tmp_path: Path, pixels, negate, mode, kind, maxval) -> None:
+    if mode == "raw":
+        pixels = np.where(pixels > 100, 255, pixels)  # valid occupancy percentages ...
+        pixels = 255 - pixels if negate else pixels  # ... after negation
+        maxval = 255
+    path = write_ros(tmp_path, pixels, maxval=maxval, kind=kind, mode=mode,
+                     negate="1" if negate else "0")
+    got = load_map(path, unknown=0.4).values
+    want = [[ref_ros_cell(int(v), maxval, negate, 0.65, 0.196, mode, 0.4) for v in row]
+            for row in pixels]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+def test_pgm_header_comments_16bit_and_ascii() -> None:
+    px = np.array([[0, 300, 65535], [7, 8, 9]])
+    data = b"P5 # c1\n#c2\n 3\t# c3\n2 # c4\n65535\n" + px.astype(">u2").tobytes()
+    pixels, maxval = parse_pgm(data)
+    np.testing.assert_array_equal(pixels, px)
+    assert maxval == 65535
+    pixels, maxval = parse_pgm(b"P2\n# c\n3 2\n# c\n9\n1 2 3 # c\n4\n5 6\n")
+    np.testing.assert_array_equal(pixels, [[1, 2, 3], [4, 5, 6]])
+    assert maxval == 9
+
+
+def test_ros_yaml_syntax_and_paths(tmp_path: Path) -> None:
+    (tmp_path / "img").mkdir()
+    (tmp_path / "img" / "a b.pgm").write_bytes(pgm_bytes(np.array([[0, 255]])))
+    (tmp_path / "map.YML").write_text(
+        "# a map\n---\nimage: 'img/a b.pgm'  # relative to this file\nresolution: 0.1\n\n"
+        "origin: [0, 0, 0]\nnegate: false\noccupied_thresh: 0.65\nfree_thresh: 0.2\n"
+        "mode: trinary\n")
+    np.testing.assert_array_equal(load_map(tmp_path / "map.YML").values, [[1.0, 0.0]])
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    (other / "map.yaml").write_text((tmp_path / "map.YML").read_text().replace(
+        "'img/a b.pgm'", str(tmp_path / "img" / "a b.pgm")))
+    np.testing.assert_array_equal(load_map(other / "map.yaml").values, [[1.0, 0.0]])
+
+
+@pytest.mark.parametrize(("fields", "match"), [
+    ({"negate": None}, "missing key(s) negate"),
+    ({"image": None, "origin": None}, "missing key(s) image, origin"),
+    ({"mode": "trinary\nmode: scale"}, "duplicate key 'mode'"),
+    ({"colour": "red"}, "unknown key 'colour'"),
+    ({"resolution": "fast"}, "resolution must be a number"),
+    ({"resolution": "-1"}, "resolution must be > 0"),
+    ({"resolution": "nan"}, "resolution must be finite"),
+    ({"origin": "[1, 2]"}, "origin must be a list [x, y, yaw]"),
+    ({"origin": "1, 2, 3"}, "origin must be a list"),
+    ({"origin": "[1, x, 3]"}, "origin must be a number"),
+    ({"negate": "2"}, "negate must be 0 or 1"),
+    ({"occupied_thresh": "1.5"}, "occupied_thresh must lie in [0, 1]"),
+    ({"free_thresh": "0.7"}, "free_thresh (0.7) must be below occupied_thresh"),
+    ({"mode": "fuzzy"}, "mode must be one of trinary, scale, raw"),
+    ({"image": "''"}, "image must name a file"),
+    ({"image": "nothere.pgm"}, "is missing or not a file"),
+])
+def test_ros_yaml_errors(tmp_path: Path, fields: dict, match: str) -> None:
+    path = write_ros(tmp_path, PIX, **fields)
+    if fields.get("image") == "nothere.pgm":
+        (tmp_path / "nothere.pgm").unlink()
+    assert_map_error(load_map, path, names=path, match=match)
+
+
+def test_ros_yaml_bad_lines(tmp_path: Path) -> None:
+    path = tmp_path / "map.yaml"
+    for text, match in [("image m.pgm\n", "line 1: expected 'key: value'"),
+                        ("image:\n", "line 1: expected 'key: value'"),
+                        ("a b: 1\n", "line 1: expected 'key: value'")]:
+        path.write_text(text)
+        assert_map_error(load_map, path, names=path, match=match)
+    path.write_bytes(b"image: m\xe9.pgm\n")
+    assert_map_error(load_map, path, names=path, match="not ASCII")
+    assert_map_error(load_map, tmp_path / "none.yaml", names="none.yaml", match="cannot read")
+    assert_map_error(load_map, path, unknown=1.5, names=path, match="unknown-cell value")
+
+
+@pytest.mark.parametrize(("data", "match"), [
+    (b"P6\n1 1\n255\n\x00\x00\x00", "not a PGM image"),
+    (b"", "not a PGM image"),
+    (b"P5\n2 2\n255\n\x00\x00\x00", "truncated: 3 bytes"),
+    (b"P5\n2 1\n255\n\x00\x00\x00", "has trailing bytes"),
+    (b"P5\n2 1\n", "maxval is missing"),
+    (b"P5\n2 x 255\n\x00\x00", "height is missing"),
+    (b"P52 1 255\n\x00\x00", "expected a blank before width"),
+    (b"P5\n0 1\n255\n", "need width, height >= 1"),
+    (b"P5\n1 1\n70000\n\x00\x00", "1 <= maxval <= 65535"),
+    (b"P5\n99999999999 1\n255\n\x00", "at most 9 digits"),
+    (b"P5\n2 1\n100\n\x00\xc8", "row 0, col 1 is 200 > maxval 100"),
+    (b"P2\n2 2\n255\n1 2 3\n", "has 3 pixel values"),
+    (b"P2\n2 1\n255\n1 -2\n", "'-2' is not a non-negative integer"),
+])
+def test_pgm_errors_name_the_image(tmp_path: Path, data: bytes, match: str) -> None:
+    path = write_ros(tmp_path, None, image_bytes=data)
+    assert_map_error(load_map, path, names=tmp_path / "m.pgm", match=match)
+
+
+@FUZZ
+@given(st.binary(max_size=64), st.sampled_from([b"", b"P5", b"P2", b"P5\n3 2\n255\n"]))
+def test_pgm_random_bytes_never_crash(data: bytes, prefix: bytes) -> None:
+    try:
+        pixels, maxval = parse_pgm(prefix + data, "fuzz.pgm")
+    except MapError as e:
+        assert "fuzz.pgm" in str(e)
+    else:
+        assert pixels.ndim == 2 and pixels.max() <= maxval
+
+
+# -- Moving AI -------------------------------------------------------------------
+def test_movingai_hand_worked(tmp_path: Path) -> None:
+    path = tmp_path / "m.map"
+    path.write_bytes(b"type octile\r\nheight 2\r\nwidth 4\r\nmap\r\n.GS@\r\nOTW.\r\n\r\n")
+    g = load_movingai_map(path)
+    np.testing.assert_array_equal(g.values, [[0, 0, 0, 1], [1, 1, 1, 0]])
+    assert g.source == str(path)
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ("type octile\nheight 2\nwidth 2\n", "header needs 4 lines"),
+    ("height 2\nwidth 2\nmap\n..\n..\n", "line 1: expected 'type <value>'"),
+    ("type grid\nheight 1\nwidth 2\nmap\n..\n", "line 1: expected 'type octile'"),
+    ("type octile\nheight two\nwidth 2\nmap\n..\n", "line 2: height must be a positive integer"),
+    ("type octile\nheight 1\nwidth 0\nmap\n\n", "line 3: width must be a positive integer"),
+    ("type octile\nwidth 2\nheight 1\nmap\n..\n", "line 2: expected 'height <value>'"),
+    ("type octile\nheight 1\nwidth 2\nmaps\n..\n", "line 4: expected 'map'"),
+    ("type octile\nheight 3\nwidth 2\nmap\n..\n..\n", "2 map rows, header says height 3"),
+    ("type octile\nheight 1\nwidth 2\nmap\n..\n..\n", "2 map rows, header says height 1"),
+    ("type octile\nheight 2\nwidth 3\nmap\n...\n..\n", "map row 1 (line 6) has 2 characters"),
+    ("type octile\nheight 2\nwidth 3\nmap\n...\n.x.\n", "map row 1, col 1 (line 6): unknown "
+                                                      "character 'x'"),
+])
+def test_movingai_errors(tmp_path: Path, text: str, match: str) -> None:
+    path = tmp_path / "bad.map"
+    path.write_text(text)
+    assert_map_error(load_map, path, names=path, match=match)
+
+
+def test_movingai_not_ascii(tmp_path: Path) -> None:
+    path = tmp_path / "bad.map"
+    path.write_bytes(b"type octile\nheight 1\nwidth 1\nmap\n\xff\n")
+    assert_map_error(load_map, path, names=path, match="not ASCII text (byte 33)")
+
+
+@FUZZ
+@given(st.lists(st.text(".GS@OTW", min_size=3, max_size=3), min_size=1, max_size=4))
+def test_movingai_matches_char_count(tmp_path: Path, rows: list[str]) -> None:
+    path = tmp_path / "m.map"
+    path.write_text(f"type octile\nheight {len(rows)}\nwidth 3\nmap\n" + "\n".join(rows))
+    g = load_map(path)
+    want = [[1.0 if ch in "@OTW" else 0.0 for ch in row] for row in rows]
+    np.testing.assert_array_equal(g.values, want)
+
+
+@FUZZ
+@given(st.binary(max_size=60))
+def test_movingai_random_bytes_never_crash(tmp_path: Path, data: bytes) -> None:
+    path = tmp_path / "f.map"
+    path.write_bytes(b"type octile\nheight 2\nwidth 2\nmap\n" + data)
+    try:
+        g = load_map(path)
+    except MapError as e:
+        assert str(path) in str(e)
+    else:
+        assert g.shape == (2, 2)
+
+
+# -- .npy --------------------------------------------------------------------------
+def test_npy_numeric_and_bool(tmp_path: Path) -> None:
+    a = np.array([[0.0, 0.25], [1.0, 0.5]])
+    np.save(tmp_path / "a.npy", a)
+    np.testing.assert_array_equal(load_npy_map(tmp_path / "a.npy").values, a)
+    np.save(tmp_path / "b.npy", np.array([[True, False]]))
+    np.testing.assert_array_equal(load_map(tmp_path / "b.npy").values, [[1.0, 0.0]])
+    np.save(tmp_path / "c.npy", np.asfortranarray(np.array([[0, 1, 1], [1, 0, 0]], np.uint8)))
+    np.testing.assert_array_equal(load_map(tmp_path / "c.npy").values, [[0, 1, 1], [1, 0, 0]])
+
+
+@pytest.mark.parametrize(("array", "match"), [
+    (np.array([[0.5, None]], dtype=object), "not a valid .npy array file"),
+    (np.zeros((2, 2, 2)), "expected a 2-D array, got shape (2, 2, 2)"),
+    (np.zeros(3), "expected a 2-D array"),
+    (np.array([[0.5, 1.5]]), "must lie in [0, 1]"),
+    (np.array([[0.5, np.nan]]), "must be finite"),
+    (np.array([[1j]]), "is not bool or real numbers"),
+    (np.array([["a"]]), "is not bool or real numbers"),
+    (np.zeros((0, 3)), ""),
+])
+def test_npy_errors(tmp_path: Path, array: np.ndarray, match: str) -> None:
+    path = tmp_path / "x.npy"
+    np.save(path, array, allow_pickle=True)
+    assert_map_error(load_map, path, names=path, match=match)
+
+
+def test_npy_garbled_files(tmp_path: Path) -> None:
+    path = tmp_path / "x.npy"
+    np.save(path, np.zeros((50, 50)))
+    path.write_bytes(path.read_bytes()[:300])  # header promises 20000 bytes
+    assert_map_error(load_map, path, names=path, match="not a valid .npy")
+    path.write_bytes(b"")
+    assert_map_error(load_map, path, names=path, match="not a valid .npy")
+    np.savez(tmp_path / "z.npz", a=np.zeros((2, 2)))
+    (tmp_path / "z.npz").rename(path)
+    assert_map_error(load_map, path, names=path, match=".npz archive")
+    assert_map_error(load_map, tmp_path / "no.npy", names="no.npy", match="cannot read")
+
+
+@FUZZ
+@given(st.binary(max_size=80), st.sampled_from([b"", b"\x93NUMPY\x01\x00", b"PK\x03\x04"]))
+def test_npy_random_bytes_never_crash(tmp_path: Path, data: bytes, prefix: bytes) -> None:
+    path = tmp_path / "f.npy"
+    path.write_bytes(prefix + data)
+    with pytest.raises(MapError) as info:
+        load_map(path)
+    assert str(path) in str(info.value)
+
+
+def test_unknown_extension_and_directory(tmp_path: Path) -> None:
+    assert_map_error(load_map, tmp_path / "m.png", names="m.png",
+                     match="unknown map file extension '.png'")
+    (tmp_path / "d.map").mkdir()
+    assert_map_error(load_map, tmp_path / "d.map", names="d.map", match="cannot read")
+
+
+# -- resampling --------------------------------------------------------------------
+def test_resample_hand_worked_3x3_to_2x2() -> None:
+    # Target (0, 0) covers rows [0, 1.5) x cols [0, 1.5): weights 1, .5 / .5, .25 of cells
+    # (0,0) (0,1) / (1,0) (1,1); total area 2.25.
+    a = np.array([[0.0, 0.3, 0.6], [0.9, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    g = resample(GridMap(a), (2, 2))
+    assert g.values[0, 0] == pytest.approx((0.0 + 0.5 * 0.3 + 0.5 * 0.9 + 0.25 * 0.0) / 2.25)
+    assert g.values[1, 1] == pytest.approx((0.25 * 0.0 + 0.5 * 0.0 + 0.5 * 1.0 + 1.0) / 2.25)
+    assert g.shape == (2, 2) and "resampled to 2x2" in g.source
+
+
+@FUZZ
+@given(hnp.arrays(np.float64, hnp.array_shapes(min_dims=2, max_dims=2, max_side=7),
+                  elements=st.floats(0, 1)),
+       st.integers(1, 7), st.integers(1, 7))
+def test_resample_matches_slow_exact_overlap(a: np.ndarray, h: int, w: int) -> None:
+    got = resample(GridMap(a), (h, w)).values
+    np.testing.assert_allclose(got, slow_resample(a, h, w), rtol=0, atol=1e-12)
+    assert got.mean() == pytest.approx(a.mean(), abs=1e-12)  # equal target areas
+
+
+def test_resample_divisible_is_exact_block_mean() -> None:
+    rng = np.random.default_rng(3)
+    a = rng.random((12, 18))
+    got = resample(GridMap(a), (4, 6)).values
+    loop = np.array([[a[3 * i:3 * i + 3, 3 * k:3 * k + 3].mean() for k in range(6)]
+                     for i in range(4)])
+    np.testing.assert_allclose(got, loop, rtol=0, atol=1e-15)  # summation order only
+    np.testing.assert_array_equal(resample(GridMap(a), (12, 18)).values, a)
+
+
+@pytest.mark.parametrize("size", [(0, 2), (2,), (2, 2.5), "64", (True, 2), None])
+def test_resample_bad_size(size) -> None:
+    assert_map_error(resample, GridMap(np.zeros((2, 2)), source="src"), size, names="src",
+                     match="resample size must be two positive integers")
+
+
+# -- default map -------------------------------------------------------------------
+def independent_default_map() -> np.ndarray:
+    """The documented recipe, with hand-written differences and a loop of overlaps."""
+    from matplotlib import cbook
+
+    with cbook.get_sample_data("jacksboro_fault_dem.npz") as dem:
+        z = dem["elevation"].astype(float)
+        lat = math.radians((float(dem["ymin"]) + float(dem["ymax"])) / 2)
+        dy = math.radians(float(dem["dy"])) * 6371e3
+        dx = math.radians(float(dem["dx"])) * 6371e3 * math.cos(lat)
+    gr, gc = np.empty_like(z), np.empty_like(z)
+    gr[1:-1] = (z[2:] - z[:-2]) / (2 * dy)
+    gr[0], gr[-1] = (z[1] - z[0]) / dy, (z[-1] - z[-2]) / dy
+    gc[:, 1:-1] = (z[:, 2:] - z[:, :-2]) / (2 * dx)
+    gc[:, 0], gc[:, -1] = (z[:, 1] - z[:, 0]) / dx, (z[:, -1] - z[:, -2]) / dx
+    slope = np.degrees(np.arctan(np.sqrt(gr**2 + gc**2)))
+    H, W = slope.shape
+    out = np.empty((64, 64))
+    for i in range(64):
+        r0, r1 = i * H / 64, (i + 1) * H / 64
+        wr = np.array([max(0.0, min(r1, r + 1) - max(r0, r)) for r in range(H)])
+        rows = wr @ slope / wr.sum()
+        for k in range(64):
+            c0, c1 = k * W / 64, (k + 1) * W / 64
+            wc = np.array([max(0.0, min(c1, c + 1) - max(c0, c)) for c in range(W)])
+            out[i, k] = rows @ wc / wc.sum()
+    return np.where(out >= 18.0, 1.0, out / 36.0)
+
+
+def test_default_map_follows_documented_recipe() -> None:
+    g = default_map(64)
+    assert g.shape == (64, 64) and SLOPE_OBSTACLE_DEG == 18.0
+    np.testing.assert_allclose(g.values, independent_default_map(), rtol=0, atol=1e-9)
+
+
+def test_default_map_is_cached_read_only_and_deterministic() -> None:
+    g = default_map(64)
+    assert default_map(64) is g and default_map() is g
+    with pytest.raises(ValueError, match="read-only"):
+        g.values[0, 0] = 0.0
+    assert default_map(32).shape == (32, 32)
+    for bad in (0, -3, 2.0, True):
+        assert_map_error(default_map, bad, names="default_map", match="positive integer")
+
+
+def test_default_map_has_obstacles_and_intermediate_costs() -> None:
+    v = default_map(64).values
+    blocked = v > EPS
+    assert 0.15 <= blocked.mean() <= 0.40
+    assert np.all(v[blocked] == 1.0) and np.all(v[~blocked] < 0.5)
+    assert np.count_nonzero((v > 0.1) & (v < 0.45)) > 0.3 * v.size  # graded terrain costs
+    assert len(np.unique(v)) > 1000
+
+
+def test_default_map_start_goal_free_connected_and_detour() -> None:
+    g = default_map(64)
+    check_start_goal(g, START, GOAL, eps=EPS)
+    assert g.values[START] <= EPS and g.values[GOAL] <= EPS
+    free = g.values <= EPS
+    manhattan = abs(START[0] - GOAL[0]) + abs(START[1] - GOAL[1])
+    length = bfs_length(free, START, GOAL)
+    assert manhattan == 41 and length == 89  # the numbers documented in default_map
+    assert bfs_length(np.ones_like(free), START, GOAL) == manhattan  # the BFS itself is right
+
+
+# -- cells ---------------------------------------------------------------------------
+@pytest.mark.parametrize(("text", "cell"), [("6,29", (6, 29)), (" 43 , 25 ", (43, 25)),
+                                            ("(0,0)", (0, 0)), ("( 7, 8 )", (7, 8))])
+def test_parse_cell(text: str, cell: tuple[int, int]) -> None:
+    assert parse_cell(text) == cell
+
+
+@pytest.mark.parametrize("text", ["6", "6,", "6;29", "-1,3", "1.5,2", "6,29,1", "(6,29", "",
+                                  "a,b", "\u0663,1"])
+def test_parse_cell_errors(text: str) -> None:
+    with pytest.raises(MapError, match=r"expected 'row,col'") as info:
+        parse_cell(text)
+    assert repr(text) in str(info.value)
+    assert isinstance(info.value, ValueError)
+
+
+def test_check_start_goal_cases() -> None:
+    v = np.zeros((4, 5))
+    v[:, 2] = 1.0  # a wall down column 2
+    v[1, 2] = EPS  # ... with a gap at row 1, exactly at the threshold: free
+    g = GridMap(v, source="wall")
+    check_start_goal(g, (0, 0), (3, 4), eps=EPS)
+    v[1, 2] = 0.6
+    closed = GridMap(v, source="wall")
+    assert_map_error(check_start_goal, closed, (0, 0), (3, 4), eps=EPS, names="wall",
+                     match="are not connected through cells with value <= eps 0.501 (4-connected)")
+    assert_map_error(check_start_goal, closed, (0, 0), (0, 2), eps=EPS, names="wall",
+                     match="goal (0, 2) is blocked: value 1 > eps 0.501")
+    assert_map_error(check_start_goal, closed, (4, 0), (0, 1), eps=EPS, names="wall",
+                     match="start (4, 0) is off the 4x5 map")
+    assert_map_error(check_start_goal, closed, (0, -1), (0, 1), eps=EPS, names="wall",
+                     match="off the 4x5 map")
+    assert_map_error(check_start_goal, closed, (0, 0.5), (0, 1), eps=EPS, names="wall",
+                     match="start must be a (row, col) pair of integers")
+    with pytest.raises(MapError, match="connectivity must be 4 or 8"):
+        check_start_goal(g, (0, 0), (0, 1), eps=EPS, connectivity=6)
+
+
+def test_check_start_goal_diagonal_needs_8_connectivity() -> None:
+    g = GridMap(np.array([[0.0, 1.0], [1.0, 0.2]]), source="diag")
+    check_start_goal(g, (0, 0), (1, 1), eps=EPS, connectivity=8)
+    assert_map_error(check_start_goal, g, (0, 0), (1, 1), eps=EPS, names="diag",
+                     match="not connected")
+
+
+@settings(derandomize=True, deadline=None, max_examples=100)
+@given(hnp.arrays(np.float64, (5, 6), elements=st.sampled_from([0.0, 0.3, 1.0])),
+       st.tuples(st.integers(0, 4), st.integers(0, 5)), st.tuples(st.integers(0, 4),
+                                                                   st.integers(0, 5)))
+def test_check_start_goal_agrees_with_bfs(v: np.ndarray, start, goal) -> None:
+    free = v <= EPS
+    ok = bool(free[start] and free[goal] and bfs_length(free, start, goal) is not None)
+    try:
+        check_start_goal(GridMap(v), start, goal, eps=EPS)
+    except MapError:
+        assert not ok
+    else:
+        assert ok
+
+
+# -- the real maps in ../shared/maps -------------------------------------------------
+def shared(name: str) -> Path:
+    path = SHARED_MAPS / name
+    if not path.exists():
+        pytest.skip(f"{path} is missing: the shared real maps folder is not on this machine")
+    return path
+
+
+def test_boston_movingai_map() -> None:
+    path = shared("Boston_0_256.map")
+    g = load_map(path)
+    rows = path.read_text().splitlines()[4:]
+    assert g.shape == (256, 256) and len(rows) == 256
+    at = sum(row.count("@") for row in rows)
+    assert at == sum(row.count(ch) for row in rows for ch in "@OTW")
+    assert g.values.mean() == at / 256**2 and 0.1 < at / 256**2 < 0.5
+    small = load_map(path, size=(64, 64))
+    np.testing.assert_array_equal(small.values, g.values.reshape(64, 4, 64, 4).mean(axis=(1, 3)))
+    assert small.values.mean() == pytest.approx(at / 256**2)
+
+
+def test_turtlebot_ros_map() -> None:
+    path = shared("turtlebot3_world/map.yaml")
+    g = load_map(path)
+    assert g.shape == (384, 384)
+    raster = np.frombuffer((path.parent / "map.pgm").read_bytes()[-384 * 384:], np.uint8)
+    p = (255 - raster.astype(float)) / 255
+    n_occ, n_free = np.count_nonzero(p > 0.65), np.count_nonzero(p < 0.196)
+    assert n_occ > 100 and n_free > 1000
+    assert np.count_nonzero(g.values == 1.0) == n_occ
+    assert np.count_nonzero(g.values == 0.0) == n_free
+    assert np.count_nonzero(g.values == 0.5) == 384**2 - n_occ - n_free
+    small = load_map(path, size=(64, 64))
+    np.testing.assert_allclose(small.values, block_mean(g.values, (64, 64)))
+    np.testing.assert_allclose(small.values, g.values.reshape(64, 6, 64, 6).mean(axis=(1, 3)))
