@@ -1,0 +1,249 @@
+"""The Actor's Path Planner: vertex costs (Eq. cell_cost) and the optimal path (Eq. path).
+
+Graph
+-----
+Every cell of the ``(H, W)`` estimate ``xhat`` is a vertex. With
+``connectivity=4`` the Actor's action set is {UP, DOWN, LEFT, RIGHT}; with
+``connectivity=8`` the four diagonal moves are added. A diagonal move only
+pays the vertex cost of the cell it enters (the paper's vertex-cost model),
+so it may pass between two diagonal obstacles ("corner cutting").
+
+Cost of a path
+--------------
+The cost of a path is the sum of ``c_eps`` over **all** its cells, the start
+(the Actor's current cell) and the goal included, a cell visited twice being
+counted twice (:func:`path_cost`). Dijkstra runs on directed edges whose
+weight is the cost of the cell entered; the start's cost is added once.
+
+Blocked cells
+-------------
+Cells with ``xhat > eps`` (outside ``P_eps``) cost ``N (eps + a)``, so with
+``allow_blocked=True`` (the paper) every goal on the map is reachable. With
+``allow_blocked=False`` those cells are removed from the graph; every cell of
+the path, start and goal included, must then lie in ``P_eps``, and a goal
+that cannot be reached gives ``PlanResult(path=None, cost=inf,
+reachable=False)``.
+
+Tie-breaking (deterministic)
+----------------------------
+Path costs equal to within a relative ``TIE_RTOL`` count as equal. Among the
+minimum-cost paths the planner returns one with the fewest cells; among
+those, the one found by walking back from the goal and always stepping to the
+first admissible predecessor in the fixed order: the neighbour above
+(``row - 1``), below, left (``col - 1``), right, then (8-connected only)
+up-left, up-right, down-left, down-right. On an open map from (0, 0) to (2, 2) this gives
+(0,0) (0,1) (0,2) (1,2) (2,2): along the row first, then down the column.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+
+from common.errors import TdeError
+from common.grid import Cell
+
+#: Relative tolerance under which two path costs count as a tie.
+TIE_RTOL = 1e-9
+
+#: Actor moves as (d_row, d_col) (UP = row - 1); also the backtracking neighbour order.
+MOVES_4: tuple[Cell, ...] = ((-1, 0), (1, 0), (0, -1), (0, 1))
+MOVES_8: tuple[Cell, ...] = (*MOVES_4, (-1, -1), (-1, 1), (1, -1), (1, 1))
+
+
+class PlannerError(TdeError, ValueError):
+    """Bad planner input (map, cell or parameter); the message names what is wrong."""
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """Outcome of :func:`plan_path`.
+
+    ``path`` runs from the start to the goal, both included, as ``(row, col)``
+    cells, or is None when the goal is unreachable; ``cost`` is the sum of
+    ``c_eps`` over ``path`` (``inf`` when unreachable).
+    """
+
+    path: tuple[Cell, ...] | None
+    cost: float
+    reachable: bool
+
+
+def cell_cost(xhat: np.ndarray, *, a: float, eps: float) -> np.ndarray:
+    """Eq. (cell_cost): ``c_eps(p) = xhat_p + a`` if ``xhat_p <= eps``, else ``N (eps + a)``.
+
+    ``xhat`` is the ``(H, W)`` estimate (unitless, in [0, 1]); ``N = H * W`` is
+    the number of map cells. Returns a new ``(H, W)`` float64 array of costs
+    (traversal-time units). Raises :class:`PlannerError` on a malformed map,
+    bad ``a``/``eps`` or a negative cost.
+    """
+    x = _check_map(xhat)
+    _check_params(a, eps)
+    n = x.size
+    cost = np.where(x <= eps, x + a, n * (eps + a))
+    if np.any(cost < 0):
+        raise PlannerError(
+            f"cell costs must be >= 0 (xhat + a < 0 at {int(np.sum(cost < 0))} cells); "
+            f"xhat min {x.min():.4g}, a = {a}"
+        )
+    return cost
+
+
+def path_cost(values: np.ndarray, path: Sequence[Cell], *, a: float, eps: float) -> float:
+    """Sum of ``c_eps`` (Eq. cell_cost) over the cells of ``path``, duplicates counted.
+
+    ``values`` is the ``(H, W)`` map the costs are taken from (an estimate
+    ``xhat`` or the true map ``x``); an empty path costs 0.
+    """
+    cost = cell_cost(values, a=a, eps=eps)
+    cells = [_check_cell(c, cost.shape, f"path[{i}]") for i, c in enumerate(path)]
+    return math.fsum(float(cost[r, c]) for r, c in cells)
+
+
+def plan_path(
+    xhat: np.ndarray,
+    start: Cell,
+    goal: Cell,
+    *,
+    a: float,
+    eps: float,
+    connectivity: int = 4,
+    allow_blocked: bool = True,
+) -> PlanResult:
+    """Eq. (path): the path from ``start`` to ``goal`` minimising the sum of ``c_eps``.
+
+    Dijkstra on the grid graph (see the module docstring for the graph, the
+    cost of a path, ``allow_blocked`` and the tie-breaking rule). Raises
+    :class:`PlannerError` (a ``ValueError``) when ``start`` or ``goal`` is off
+    the map or ``connectivity`` is not 4 or 8.
+    """
+    cost = cell_cost(xhat, a=a, eps=eps)
+    shape = cost.shape
+    s = _check_cell(start, shape, "start")
+    g = _check_cell(goal, shape, "goal")
+    moves = _moves(connectivity)
+    allowed = np.ones(shape, dtype=bool) if allow_blocked else np.asarray(xhat) <= eps
+    if not (allowed[s] and allowed[g]):
+        return PlanResult(path=None, cost=math.inf, reachable=False)
+    W = shape[1]
+    src, dst = _edges(shape, moves, allowed)
+    graph = _csr(src, dst, cost.reshape(-1)[dst], cost.size)
+    dist = dijkstra(graph, directed=True, indices=s[0] * W + s[1])
+    gi = g[0] * W + g[1]
+    if not np.isfinite(dist[gi]):
+        return PlanResult(path=None, cost=math.inf, reachable=False)
+    path = _backtrack(dist, cost.reshape(-1), src, dst, s[0] * W + s[1], gi, shape, moves)
+    return PlanResult(path=path, cost=path_cost(xhat, path, a=a, eps=eps), reachable=True)
+
+
+# -- graph building -----------------------------------------------------------
+
+
+def _edges(
+    shape: tuple[int, int], moves: Sequence[Cell], allowed: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Directed edges (flat source, flat destination) between allowed cells, all moves."""
+    H, W = shape
+    rows, cols = np.indices(shape)
+    srcs, dsts = [], []
+    for dr, dc in moves:
+        r2, c2 = rows + dr, cols + dc
+        ok = (r2 >= 0) & (r2 < H) & (c2 >= 0) & (c2 < W) & allowed
+        ok[ok] &= allowed[r2[ok], c2[ok]]
+        srcs.append((rows * W + cols)[ok])
+        dsts.append((r2 * W + c2)[ok])
+    return np.concatenate(srcs), np.concatenate(dsts)
+
+
+def _csr(src: np.ndarray, dst: np.ndarray, weight: np.ndarray, n: int) -> sp.csr_matrix:
+    """Sparse adjacency; explicit zero weights stay edges (scipy's csgraph convention)."""
+    return sp.csr_matrix((weight, (src, dst)), shape=(n, n))
+
+
+def _backtrack(
+    dist: np.ndarray,
+    cost: np.ndarray,
+    src: np.ndarray,
+    dst: np.ndarray,
+    si: int,
+    gi: int,
+    shape: tuple[int, int],
+    moves: Sequence[Cell],
+) -> tuple[Cell, ...]:
+    """The fewest-cell optimal path, walked back from the goal in fixed predecessor order.
+
+    An edge ``u -> v`` is *tight* when ``dist[u] + c(v) == dist[v]`` (to
+    ``TIE_RTOL``); ``hops`` counts edges along tight edges from the start, so
+    stepping back to a tight predecessor with one hop fewer always ends at the
+    start, even when zero-cost cells (``a = 0``) make tight cycles.
+    """
+    H, W = shape
+    tight = _is_tight(dist[src], cost[dst], dist[dst])
+    tight_graph = _csr(src[tight], dst[tight], np.ones(int(tight.sum())), cost.size)
+    hops = dijkstra(tight_graph, directed=True, indices=si, unweighted=True)
+    path = [gi]
+    v = gi
+    while v != si:
+        r, c = divmod(v, W)
+        for dr, dc in moves:
+            pr, pc = r + dr, c + dc  # neighbours in MOVES order
+            if not (0 <= pr < H and 0 <= pc < W):
+                continue
+            u = pr * W + pc
+            if hops[u] == hops[v] - 1 and _is_tight(dist[u], cost[v], dist[v]):
+                break
+        else:  # pragma: no cover - impossible: finite hops[v] means a tight predecessor exists
+            raise AssertionError("planner backtracking lost the optimal path")
+        path.append(u)
+        v = u
+    return tuple((int(j // W), int(j % W)) for j in reversed(path))
+
+
+def _is_tight(dist_u: np.ndarray, cost_v: np.ndarray, dist_v: np.ndarray) -> np.ndarray:
+    """``dist_u + cost_v == dist_v`` to a relative ``TIE_RTOL`` (False where dist_u is inf)."""
+    with np.errstate(invalid="ignore"):
+        gap = np.abs(dist_u + cost_v - dist_v)
+    return np.isfinite(dist_u) & (gap <= TIE_RTOL * (1.0 + np.abs(dist_v)))
+
+
+# -- validation ---------------------------------------------------------------
+
+
+def _moves(connectivity: int) -> tuple[Cell, ...]:
+    if connectivity == 4:
+        return MOVES_4
+    if connectivity == 8:
+        return MOVES_8
+    raise PlannerError(f"connectivity must be 4 or 8, got {connectivity!r}")
+
+
+def _check_map(xhat: np.ndarray) -> np.ndarray:
+    x = np.asarray(xhat, dtype=np.float64)
+    if x.ndim != 2 or x.size == 0:
+        raise PlannerError(f"xhat must be a non-empty (H, W) array, got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise PlannerError("xhat must be finite (found NaN or inf)")
+    return x
+
+
+def _check_params(a: float, eps: float) -> None:
+    if not (math.isfinite(a) and a >= 0):
+        raise PlannerError(f"movement penalty a must be finite and >= 0, got {a!r}")
+    if not math.isfinite(eps):
+        raise PlannerError(f"obstacle threshold eps must be finite, got {eps!r}")
+
+
+def _check_cell(cell: Cell, shape: tuple[int, int], name: str) -> Cell:
+    try:
+        r, c = (operator.index(v) for v in cell)
+    except (TypeError, ValueError):
+        raise PlannerError(f"{name} must be a (row, col) pair of integers, got {cell!r}") from None
+    if not (0 <= r < shape[0] and 0 <= c < shape[1]):
+        raise PlannerError(f"{name} {(r, c)} is off the {shape[0]}x{shape[1]} map")
+    return r, c

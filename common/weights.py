@@ -1,0 +1,132 @@
+"""Path weights around the Actor's path (Eq. path_weights) and the reward R_t (Eq. reward).
+
+Eq. (path_weights): for every map cell ``p``,
+
+    w(p) = (|pi_d| / |pi*|) * exp(-d^2 / (2 v)),   d = min_{p_pi in pi*} ||p - p_pi||,
+
+with ``d`` the Euclidean distance in cells between cell indices ``(row, col)``,
+``|pi*| = len(path)`` (start and goal included) and ``|pi_d|`` the number of
+path nodes from the Actor's current cell ``path[0]`` (counted as 1) up to and
+including the minimising node: ``|pi_d| = k + 1`` for ``path[k]``.
+
+Conventions:
+* Ties in the argmin (several path nodes at the same distance ``d``) pick the
+  node with the **largest** index, i.e. the one nearest the goal, since the
+  paper prioritises the target's vicinity. Distances are compared as exact
+  integer squared distances, so ties are exact.
+* An empty path gives all-zero weights (there is no area of interest).
+* A cell that appears twice in the path is one node per appearance; the tie
+  rule then picks its later appearance.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from common.errors import TdeError
+from common.grid import Cell
+
+#: Upper bound on the number of (cell, path node) pairs held at once.
+_CHUNK_PAIRS = 1 << 18
+
+
+class WeightsError(TdeError, ValueError):
+    """Bad input to the path weights or the reward; the message names what is wrong."""
+
+
+def path_weights(path: Sequence[Cell], shape: tuple[int, int], *, v: float) -> np.ndarray:
+    """Eq. (path_weights): the ``(H, W)`` array of weights ``w_t(p)`` in [0, 1] (unitless).
+
+    ``path`` is the Actor's current path ``pi*_t`` as ``(row, col)`` cells from
+    its current cell to the goal; ``v`` (cells^2) sets the width of the region
+    of interest. Ties in the argmin go to the node nearest the goal; an empty
+    path gives zeros (see the module docstring).
+    """
+    H, W = _check_shape(shape)
+    if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+        raise WeightsError(f"path weight width v must be finite and > 0, got {v!r}")
+    nodes = _check_path(path, (H, W))
+    if len(nodes) == 0:
+        return np.zeros((H, W))
+    d2, k = _nearest_node(nodes, (H, W))
+    weights = (k + 1) / len(nodes) * np.exp(-d2 / (2.0 * v))
+    return weights.reshape(H, W)
+
+
+def task_driven_reward(weights: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Eq. (reward): ``R_t = W_t o h_t`` (Hadamard product), an ``(H, W)`` array.
+
+    ``weights`` is the ``(H, W)`` output of :func:`path_weights`; ``h`` is the
+    uncertainty bound of Eq. (bounds), either ``(H, W)`` or flat ``(H * W,)``
+    in the row-major order of :mod:`common.grid`. Units: those of ``h``.
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    hh = np.asarray(h, dtype=np.float64)
+    if w.ndim != 2:
+        raise WeightsError(f"weights must be an (H, W) array, got shape {w.shape}")
+    if hh.shape != w.shape and not (hh.ndim == 1 and hh.size == w.size):
+        raise WeightsError(f"uncertainty h has shape {hh.shape}, expected {w.shape} or ({w.size},)")
+    if not (np.all(np.isfinite(w)) and np.all(np.isfinite(hh))):
+        raise WeightsError("weights and uncertainty h must be finite (found NaN or inf)")
+    return w * hh.reshape(w.shape)
+
+
+def _nearest_node(nodes: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """For every flat cell: squared distance to the nearest node, and that node's index.
+
+    Ties go to the largest node index: the argmin (first minimum) runs over the
+    reversed path. Exact integer arithmetic (int32 while squared distances fit),
+    chunked over cells so at most ``_CHUNK_PAIRS`` distances are held at once.
+    """
+    H, W = shape
+    dtype = np.int32 if max(H, W) < 30_000 else np.int64
+    rows, cols = np.divmod(np.arange(H * W, dtype=dtype), dtype(W))
+    rev = nodes[::-1].astype(dtype)
+    n = len(nodes)
+    k = np.empty(H * W, dtype=np.int64)
+    step = max(1, _CHUNK_PAIRS // n)
+    for lo in range(0, H * W, step):
+        dr = rows[lo : lo + step, None] - rev[None, :, 0]
+        dc = cols[lo : lo + step, None] - rev[None, :, 1]
+        dr *= dr
+        dc *= dc
+        dr += dc
+        k[lo : lo + step] = n - 1 - np.argmin(dr, axis=1)
+    d2 = (rows - nodes[k, 0]) ** 2 + (cols - nodes[k, 1]) ** 2
+    return d2.astype(np.float64), k
+
+
+def _check_shape(shape: tuple[int, int]) -> tuple[int, int]:
+    try:
+        H, W = (int(s) for s in shape)
+    except (TypeError, ValueError):
+        raise WeightsError(f"shape must be (H, W), got {shape!r}") from None
+    if H < 1 or W < 1:
+        raise WeightsError(f"shape must be positive, got {(H, W)}")
+    return H, W
+
+
+def _check_path(path: Sequence[Cell], shape: tuple[int, int]) -> np.ndarray:
+    """The path as an ``(n, 2)`` int64 array, every node checked to lie on the map."""
+    cells = list(path)
+    if not cells:
+        return np.zeros((0, 2), dtype=np.int64)
+    try:
+        nodes = np.asarray(cells)
+    except ValueError:  # ragged
+        nodes = np.zeros(0)
+    if nodes.ndim != 2 or nodes.shape[1] != 2 or nodes.dtype.kind not in "iu":
+        raise WeightsError(
+            f"path must be a sequence of integer (row, col) cells, got {cells[:3]!r} ..."
+        )
+    nodes = nodes.astype(np.int64)
+    off = (nodes < 0).any(axis=1) | (nodes[:, 0] >= shape[0]) | (nodes[:, 1] >= shape[1])
+    if np.any(off):
+        i = int(np.argmax(off))
+        raise WeightsError(
+            f"path[{i}] {tuple(nodes[i].tolist())} is off the {shape[0]}x{shape[1]} map"
+        )
+    return nodes
