@@ -50,7 +50,9 @@ class GridMap:
     def __post_init__(self) -> None:
         v = np.array(self.values, dtype=np.float64, copy=True)
         if v.ndim != 2 or v.shape[0] < 1 or v.shape[1] < 1:
-            raise MapError(f"{self.source}: a map must be a non-empty 2-D array, got shape {v.shape}")
+            raise MapError(
+                f"{self.source}: a map must be a non-empty 2-D array, got shape {v.shape}"
+            )
         if not np.all(np.isfinite(v)):
             raise MapError(f"{self.source}: map values must be finite (found NaN or inf)")
         if v.min() < 0.0 or v.max() > 1.0:

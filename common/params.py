@@ -64,8 +64,6 @@ class Params:
     max_actor_steps: int = 1000
     # Transmit the variance V (False: the AS baseline / Scenario 2, n_m halved).
     transmit_variance: bool = True
-    # Quantise payload values as the codec does (False: the paper's exact model).
-    quantised: bool = True
 
     def __post_init__(self) -> None:
         _check(self)
@@ -123,7 +121,7 @@ def load_params(path: str | Path, *, table: str = "params") -> Params:
 
 _INT_FIELDS = {"n_m", "n_a", "actor_view", "sensor_view", "T", "ell", "connectivity",
                "max_actor_steps"}
-_BOOL_FIELDS = {"transmit_variance", "quantised"}
+_BOOL_FIELDS = {"transmit_variance"}
 _CELL_FIELDS = {"start", "goal"}
 
 
@@ -165,7 +163,8 @@ def _check(p: Params) -> None:
     need(p.n_m >= 2 and p.n_m % 2 == 0 and p.n_m <= 64, "n_m", "must be an even integer in [2, 64]")
     need(1 <= p.n_a <= 16, "n_a", "must be an integer in [1, 16]")
     for name in ("actor_view", "sensor_view"):
-        need(getattr(p, name) >= 1 and getattr(p, name) % 2 == 1, name, "must be an odd integer >= 1")
+        side = getattr(p, name)
+        need(side >= 1 and side % 2 == 1, name, "must be an odd integer >= 1")
     need(p.T >= 0, "T", "must be >= 0")
     need(p.ell >= 0, "ell", "must be >= 0")
     need(p.connectivity in (4, 8), "connectivity", "must be 4 or 8")
@@ -173,7 +172,8 @@ def _check(p: Params) -> None:
     need(p.max_actor_steps >= 1, "max_actor_steps", "must be >= 1")
     for name in ("start", "goal"):
         c = getattr(p, name)
-        need(isinstance(c, tuple) and len(c) == 2 and min(c) >= 0, name, "must be a (row, col) >= 0")
+        ok = isinstance(c, tuple) and len(c) == 2 and min(c) >= 0
+        need(ok, name, "must be a (row, col) >= 0")
 
 
 DEFAULT_PARAMS = Params()

@@ -1,0 +1,427 @@
+"""The bit-exact codec (eq:bit_abstr): bit counts, hand-built payloads, round trips, bad bytes."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import struct
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from common.codebook import Codebook, CodebookError, Template, default_codebook
+from common.codec import (
+    FORMAT_VERSION,
+    HEADER_BYTES,
+    CodecError,
+    PayloadFormat,
+    SensorMessage,
+    decode_message,
+    encode_message,
+    to_abstraction,
+)
+from common.compression import compress, place
+from common.constraints import Abstraction
+from common.params import Params
+
+CB = default_codebook()
+FMT = PayloadFormat()
+FMT_NO_VAR = PayloadFormat(transmit_variance=False)
+MAP = (64, 64)
+
+
+def _msg(theta: int, mean, variance, *, sensor_id=1, t=7, position=(10, 20)) -> SensorMessage:
+    return SensorMessage(sensor_id, t, position, theta, np.asarray(mean), variance)
+
+
+def _bits(data: bytes) -> str:
+    return "".join(format(b, "08b") for b in data)
+
+
+# -- bit counts ---------------------------------------------------------------------
+
+
+def test_body_bits_hand_worked():
+    assert FMT.body_bits(49) == 4 + 49 * 24 == 1180
+    assert FMT_NO_VAR.body_bits(49) == 4 + 49 * 12 == 592
+    assert FMT.body_bits(1) == 28
+    assert FMT.payload_bytes(49) == HEADER_BYTES + 148
+    assert FMT_NO_VAR.payload_bytes(49) == HEADER_BYTES + 74
+    assert HEADER_BYTES == 8
+
+
+@pytest.mark.parametrize("transmit_variance", [True, False])
+def test_body_bits_agree_with_params(transmit_variance):
+    params = Params(n_m=16, n_a=5, transmit_variance=transmit_variance)
+    fmt = PayloadFormat.from_params(params)
+    assert (fmt.n_m, fmt.n_a, fmt.transmit_variance) == (16, 5, transmit_variance)
+    for k in (1, 7, 49):
+        assert fmt.body_bits(k) == params.n_theta(k)
+
+
+@pytest.mark.parametrize("fmt", [FMT, FMT_NO_VAR, PayloadFormat(n_m=10, n_a=5)])
+@pytest.mark.parametrize("theta", range(1, 11))
+def test_payload_length_is_header_plus_body_bytes(fmt, theta):
+    t = CB.template(theta)
+    data = encode_message(_msg(theta, np.full(t.k, 0.3), np.full(t.k, 0.01)), CB, fmt)
+    assert len(data) == HEADER_BYTES + math.ceil(fmt.body_bits(t.k) / 8) == fmt.payload_bytes(t.k)
+
+
+def test_quantisers_of_the_format():
+    assert FMT.mean_quantiser.bits == FMT.var_quantiser.bits == 12
+    assert FMT.mean_quantiser.upper == 1.0 and FMT.var_quantiser.upper == 0.25
+    assert FMT.mean_quantiser.step == 1 / 4095
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"n_m": 23},
+        {"n_m": 0},
+        {"n_m": 66},
+        {"n_a": 0},
+        {"n_a": 17},
+        {"n_m": 24.0},
+        {"transmit_variance": 1},
+    ],
+)
+def test_bad_formats(kwargs):
+    with pytest.raises(CodecError):
+        PayloadFormat(**kwargs)
+
+
+# -- hand-built payloads -----------------------------------------------------------------
+
+
+def test_hand_built_payload_bit_by_bit():
+    # theta = 10 (whole mean, k = 1), o = 1/3 -> code 1365 = 0x555, V = 1/4 -> code 4095 = 0xFFF
+    msg = _msg(10, [1 / 3], np.array([0.25]), sensor_id=3, t=258, position=(5, 300))
+    data = encode_message(msg, CB, FMT)
+    header = bytes([FORMAT_VERSION, 3, 0x01, 0x02, 0x00, 0x05, 0x01, 0x2C])
+    # body bits: 1001 (theta-1 = 9) | 0101 0101 0101 | 1111 1111 1111 | 0000 padding
+    assert data == header + bytes([0b1001_0101, 0b0101_0101, 0b1111_1111, 0b1111_0000])
+    back = decode_message(data, CB, FMT, (20, 400))
+    assert (back.sensor_id, back.t, back.position, back.theta) == (3, 258, (5, 300), 10)
+    np.testing.assert_allclose(back.mean, [1365 / 4095])
+    np.testing.assert_array_equal(back.variance, [0.25])
+
+
+def test_hand_built_rows_without_variance_has_no_padding():
+    means = np.array([0, 1, 0.5, 0.25, 1 / 4095, 4094 / 4095, 0.1])
+    data = encode_message(_msg(8, means, None), CB, FMT_NO_VAR)
+    assert len(data) == HEADER_BYTES + 11  # 4 + 7 * 12 = 88 bits, a whole number of bytes
+    # 0.5 * 4095 = 2047.5 -> 2048 (ties to even); 0.1 * 4095 = 409.5 -> 410
+    codes = [0, 4095, 2048, 1024, 1, 4094, 410]
+    assert _bits(data[HEADER_BYTES:]) == "0111" + "".join(format(c, "012b") for c in codes)
+
+
+def test_hand_built_odd_widths_custom_format():
+    # 3 templates on a 3x3 window, n_a = 2, n_m = 6 (3 bits per value, step 1/7 and 1/28)
+    cb = Codebook(
+        tuple(
+            Template(n, 3, 3, g)
+            for n, g in (("one", ((4,),)), ("two", ((0, 1), (8,))), ("all", (tuple(range(9)),)))
+        )
+    )
+    fmt = PayloadFormat(n_m=6, n_a=2)
+    data = encode_message(_msg(2, [3 / 7, 1.0], np.array([0.25, 0.0]), position=(1, 1)), cb, fmt)
+    # 01 | 011 111 | 111 000 | 00 padding
+    assert data[HEADER_BYTES:] == bytes([0b0101_1111, 0b1110_0000])
+    back = decode_message(data, cb, fmt, (3, 3))
+    np.testing.assert_allclose(back.mean, [3 / 7, 1.0])
+    np.testing.assert_allclose(back.variance, [0.25, 0.0])
+
+
+# -- round trips ---------------------------------------------------------------------------
+
+FORMATS = [
+    FMT,
+    FMT_NO_VAR,
+    PayloadFormat(n_m=2),
+    PayloadFormat(n_m=64, n_a=4),
+    PayloadFormat(n_m=16, n_a=8, transmit_variance=False),
+    PayloadFormat(n_m=10, n_a=5),
+]
+
+
+@settings(derandomize=True, deadline=None, max_examples=150)
+@given(
+    fmt=st.sampled_from(FORMATS),
+    theta=st.integers(1, 10),
+    sensor_id=st.integers(0, 255),
+    t=st.integers(0, 65535),
+    row=st.integers(3, MAP[0] - 4),
+    col=st.integers(3, MAP[1] - 4),
+    mean=hnp.arrays(np.float64, 49, elements=st.floats(0.0, 1.0)),
+    var=hnp.arrays(np.float64, 49, elements=st.floats(0.0, 0.25)),
+)
+def test_round_trip_within_half_step_and_exact_codes(fmt, theta, sensor_id, t, row, col, mean, var):
+    k = CB.template(theta).k
+    msg = SensorMessage(sensor_id, t, (row, col), theta, mean[:k], var[:k])
+    data = encode_message(msg, CB, fmt)
+    back = decode_message(data, CB, fmt, MAP)
+    assert (back.sensor_id, back.t, back.position, back.theta) == (sensor_id, t, (row, col), theta)
+    assert np.all(np.abs(back.mean - mean[:k]) <= fmt.mean_quantiser.tolerance)
+    if fmt.transmit_variance:
+        assert np.all(np.abs(back.variance - var[:k]) <= fmt.var_quantiser.tolerance)
+    else:
+        assert back.variance is None
+    assert encode_message(back, CB, fmt) == data  # dequantised values re-encode to the same codes
+
+
+def test_round_trip_of_a_compressed_map_window():
+    rng = np.random.default_rng(5)
+    world = rng.random(MAP)
+    center = (30, 12)
+    for theta in CB.thetas:
+        t = CB.template(theta)
+        o, V = compress(world[27:34, 9:16], t)
+        back = decode_message(
+            encode_message(_msg(theta, o, V, position=center), CB, FMT), CB, FMT, MAP
+        )
+        assert np.max(np.abs(back.mean - o)) <= FMT.mean_quantiser.tolerance
+        assert np.max(np.abs(back.variance - V)) <= FMT.var_quantiser.tolerance
+
+
+def test_out_of_range_values_are_clamped():
+    data = encode_message(_msg(10, [1.5], np.array([-0.1])), CB, FMT)
+    back = decode_message(data, CB, FMT, MAP)
+    assert back.mean[0] == 1.0 and back.variance[0] == 0.0
+
+
+# -- decoding bad bytes ---------------------------------------------------------------
+
+
+def _valid(theta: int = 3, fmt: PayloadFormat = FMT) -> bytes:
+    k = CB.template(theta).k
+    return encode_message(_msg(theta, np.linspace(0, 1, k), np.linspace(0, 0.25, k)), CB, fmt)
+
+
+@pytest.mark.parametrize("theta", [1, 10])
+def test_every_truncation_is_rejected(theta):
+    data = _valid(theta)
+    for n in range(len(data)):
+        with pytest.raises(CodecError, match="truncated"):
+            decode_message(data[:n], CB, FMT, MAP)
+
+
+@pytest.mark.parametrize("extra", [b"\x00", b"\x01", b"\x00" * 20])
+def test_extra_bytes_are_rejected(extra):
+    with pytest.raises(CodecError, match="too long"):
+        decode_message(_valid() + extra, CB, FMT, MAP)
+
+
+def test_non_zero_padding_is_rejected():
+    data = _valid(10)  # 28 body bits: the last 4 bits are padding
+    for bit in range(4):
+        bad = data[:-1] + bytes([data[-1] | (1 << bit)])
+        with pytest.raises(CodecError, match="padding"):
+            decode_message(bad, CB, FMT, MAP)
+
+
+def test_unknown_version_is_rejected():
+    data = _valid()
+    for version in (0, 2, 255):
+        with pytest.raises(CodecError, match="version"):
+            decode_message(bytes([version]) + data[1:], CB, FMT, MAP)
+
+
+def test_theta_not_in_codebook_is_rejected():
+    data = bytearray(_valid(10))
+    for code in range(10, 16):  # theta 11 .. 16
+        data[HEADER_BYTES] = (code << 4) | (data[HEADER_BYTES] & 0x0F)
+        with pytest.raises(CodecError, match=f"theta={code + 1} is not in the codebook"):
+            decode_message(bytes(data), CB, FMT, MAP)
+
+
+@pytest.mark.parametrize(
+    ("position", "fault"),
+    [
+        ((64, 10), "off the"),
+        ((10, 70), "off the"),
+        ((2, 10), "does not fit"),
+        ((10, 61), "does not fit"),
+        ((0, 0), "does not fit"),
+    ],
+)
+def test_bad_positions_are_rejected(position, fault):
+    data = encode_message(_msg(10, [0.5], np.array([0.0]), position=position), CB, FMT)
+    with pytest.raises(CodecError, match=fault):
+        decode_message(data, CB, FMT, MAP)
+
+
+@pytest.mark.parametrize("data", ["text", None, 12, [1, 2, 3]])
+def test_non_bytes_are_rejected(data):
+    with pytest.raises(CodecError, match="must be bytes"):
+        decode_message(data, CB, FMT, MAP)
+
+
+def test_bytearray_and_memoryview_accepted():
+    data = _valid()
+    for form in (bytearray(data), memoryview(data)):
+        assert decode_message(form, CB, FMT, MAP).theta == 3
+
+
+def _check_accepted(data: bytes, fmt: PayloadFormat) -> None:
+    """A decoded payload is in range and canonical: re-encoding gives the same bytes."""
+    msg = decode_message(data, CB, fmt, MAP)
+    assert msg.theta in CB.thetas
+    assert np.all((msg.mean >= 0) & (msg.mean <= 1))
+    if msg.variance is not None:
+        assert np.all((msg.variance >= 0) & (msg.variance <= 0.25))
+    assert encode_message(msg, CB, fmt) == data
+
+
+@settings(derandomize=True, deadline=None, max_examples=400)
+@given(
+    data=st.binary(max_size=200),
+    prefix=st.sampled_from(["none", "version", "header"]),
+    row=st.integers(3, MAP[0] - 4),
+    fmt=st.sampled_from(FORMATS),
+)
+def test_random_bytes_only_raise_codec_error(data, prefix, row, fmt):
+    """Random bytes, behind nothing, a valid version byte, or a whole valid header."""
+    if prefix == "version":
+        data = bytes([FORMAT_VERSION]) + data
+    elif prefix == "header":
+        data = struct.pack(">BBHHH", FORMAT_VERSION, 9, 99, row, MAP[1] - 4 - row % 5) + data
+    with contextlib.suppress(CodecError):
+        _check_accepted(data, fmt)
+
+
+@settings(derandomize=True, deadline=None, max_examples=200)
+@given(theta=st.integers(1, 10), fmt=st.sampled_from(FORMATS), seed=st.integers(0, 2**32 - 1))
+def test_random_bodies_of_the_right_length(theta, fmt, seed):
+    """Random body bits behind a valid header and theta: accepted iff the padding is zero."""
+    k = CB.template(theta).k
+    n_body = fmt.body_bits(k)
+    rng = np.random.default_rng(seed)
+    bits = rng.integers(0, 2, 8 * (fmt.payload_bytes(k) - HEADER_BYTES), dtype=np.uint8)
+    bits[: fmt.n_a] = [int(b) for b in format(theta - 1, f"0{fmt.n_a}b")]
+    header = struct.pack(">BBHHH", FORMAT_VERSION, 0, 0, 10, 10)
+    data = header + np.packbits(bits).tobytes()
+    if bits[n_body:].any():
+        with pytest.raises(CodecError, match="padding"):
+            decode_message(data, CB, fmt, MAP)
+    else:
+        _check_accepted(data, fmt)
+
+
+@settings(derandomize=True, deadline=None, max_examples=300)
+@given(
+    theta=st.integers(1, 10),
+    fmt=st.sampled_from(FORMATS),
+    flips=st.lists(st.integers(0, 10_000), max_size=4),
+    cut=st.integers(0, 400),
+    tail=st.binary(max_size=3),
+)
+def test_mutated_payloads_only_raise_codec_error(theta, fmt, flips, cut, tail):
+    data = bytearray(_valid(theta, fmt))
+    for f in flips:
+        bit = f % (8 * len(data))
+        data[bit // 8] ^= 0x80 >> (bit % 8)
+    mutated = bytes(data[: max(len(data) - cut, 0)] if cut < 200 else data) + tail
+    with contextlib.suppress(CodecError):
+        _check_accepted(mutated, fmt)
+
+
+def test_single_bit_flips_in_the_body_decode_or_raise_codec_error():
+    data = _valid(5)
+    outcomes = {"ok": 0, "error": 0}
+    for bit in range(8 * HEADER_BYTES, 8 * len(data)):
+        bad = bytearray(data)
+        bad[bit // 8] ^= 0x80 >> (bit % 8)
+        try:
+            _check_accepted(bytes(bad), FMT)
+            outcomes["ok"] += 1
+        except CodecError:
+            outcomes["error"] += 1
+    # flips of value bits decode to other values; flips of theta or padding bits are rejected
+    assert outcomes["ok"] > 0 and outcomes["error"] > 0
+
+
+# -- encoding errors ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("msg", "fault"),
+    [
+        (_msg(11, [0.5], np.array([0.0])), "theta=11"),
+        (_msg(0, [0.5], np.array([0.0])), "theta=0"),
+        (_msg(10, [0.5, 0.5], np.array([0.0])), r"mean must have shape \(1,\)"),
+        (_msg(10, [0.5], None), "variance is None"),
+        (_msg(10, [0.5], np.array([0.0, 0.1])), "variance must have shape"),
+        (_msg(10, [np.nan], np.array([0.0])), "NaN"),
+        (_msg(10, [0.5], np.array([0.0]), sensor_id=256), "sensor_id"),
+        (_msg(10, [0.5], np.array([0.0]), t=65536), "t must be"),
+        (_msg(10, [0.5], np.array([0.0]), t=-1), "t must be"),
+        (_msg(10, [0.5], np.array([0.0]), position=(-1, 3)), "position row"),
+        (_msg(10, [0.5], np.array([0.0]), position=(3, 1.5)), "position col"),
+        (_msg(10, [0.5], np.array([0.0]), position=(3,)), "position must be"),
+    ],
+)
+def test_encode_errors_name_the_field(msg, fault):
+    with pytest.raises(CodecError, match=fault):
+        encode_message(msg, CB, FMT)
+
+
+def test_variance_ignored_when_not_transmitted():
+    a = encode_message(_msg(10, [0.5], np.array([0.1])), CB, FMT_NO_VAR)
+    b = encode_message(_msg(10, [0.5], None), CB, FMT_NO_VAR)
+    assert a == b and len(a) == HEADER_BYTES + 2  # 4 + 12 bits
+
+
+def test_codebook_too_big_for_n_a():
+    fmt = PayloadFormat(n_a=3)  # 8 addresses, the default codebook has 10 templates
+    with pytest.raises(CodebookError, match="n_a = 3 bits address only 8"):
+        fmt.check_codebook(CB)
+    with pytest.raises(CodebookError):
+        encode_message(_msg(1, np.zeros(49), np.zeros(49)), CB, fmt)
+    with pytest.raises(CodebookError):
+        decode_message(_valid(), CB, fmt, MAP)
+    PayloadFormat(n_a=4).check_codebook(CB)  # 16 addresses: fine
+
+
+# -- to_abstraction --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("theta", [1, 3, 8])
+def test_to_abstraction_places_the_template(theta):
+    back = decode_message(_valid(theta), CB, FMT, MAP)
+    ab = to_abstraction(back, CB, FMT, MAP)
+    assert isinstance(ab, Abstraction)
+    cells, group = place(CB.template(theta), back.position, MAP)
+    np.testing.assert_array_equal(ab.cells, cells)
+    np.testing.assert_array_equal(ab.group, group)
+    np.testing.assert_array_equal(ab.mean, back.mean)
+    np.testing.assert_array_equal(ab.variance, back.variance)
+    np.testing.assert_array_equal(ab.sizes, CB.template(theta).sizes)
+    assert (ab.theta, ab.sender, ab.t, ab.k) == (theta, 1, 7, CB.template(theta).k)
+    assert ab.mean_tol == FMT.mean_quantiser.tolerance and ab.mean_tol > 0.5 / 4095
+    assert ab.var_tol == FMT.var_quantiser.tolerance and ab.var_tol > 0.125 / 4095
+
+
+def test_to_abstraction_exact_and_without_variance():
+    msg = _msg(8, np.full(7, 0.5), np.full(7, 0.01))
+    exact = to_abstraction(msg, CB, FMT, MAP, quantised=False)
+    assert exact.mean_tol == 0.0 and exact.var_tol == 0.0
+    no_var = to_abstraction(msg, CB, FMT_NO_VAR, MAP)
+    assert no_var.variance is None and no_var.var_tol == 0.0
+    assert no_var.mean_tol == FMT_NO_VAR.mean_quantiser.tolerance
+
+
+@pytest.mark.parametrize(
+    ("msg", "fault"),
+    [
+        (_msg(12, [0.5], np.array([0.0])), "not in the codebook"),
+        (_msg(10, [0.5], np.array([0.0]), position=(1, 1)), "does not fit"),
+        (_msg(10, [0.5, 0.5], np.array([0.0])), "mean has shape"),
+        (_msg(10, [0.5], np.array([0.0, 0.0])), "variance has shape"),
+    ],
+)
+def test_to_abstraction_errors(msg, fault):
+    with pytest.raises(CodecError, match=fault):
+        to_abstraction(msg, CB, FMT, MAP)
