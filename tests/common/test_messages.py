@@ -1,0 +1,63 @@
+"""The Actor's plan message: round trip, bad bytes give MessageError only, keys."""
+
+from __future__ import annotations
+
+import msgpack
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from common.messages import MessageError, PlanMessage, sensor_id_from_key, sensor_key
+
+cells = st.tuples(st.integers(0, 4000), st.integers(0, 4000))
+
+
+@settings(derandomize=True, deadline=None, max_examples=200)
+@given(
+    t=st.integers(0, 2**31),
+    path=st.lists(cells, max_size=80),
+    actions=st.dictionaries(st.integers(0, 255), st.integers(0, 4), max_size=8),
+    done=st.booleans(),
+)
+def test_round_trip(t, path, actions, done) -> None:
+    msg = PlanMessage(t=t, path=tuple(path), actions=actions, done=done)
+    assert PlanMessage.decode(msg.encode()) == msg
+
+
+def test_layout_is_a_flat_array() -> None:
+    msg = PlanMessage(t=3, path=((1, 2), (1, 3)), actions={2: 4, 1: 0})
+    assert msgpack.unpackb(msg.encode()) == [1, 3, False, [1, 2, 1, 3], [1, 0, 2, 4]]
+    assert len(msg.encode()) == 14
+
+
+@settings(derandomize=True, deadline=None, max_examples=400)
+@given(st.binary(max_size=64))
+def test_random_bytes_only_raise_message_error(data: bytes) -> None:
+    try:
+        PlanMessage.decode(data)
+    except MessageError:
+        pass
+
+
+@pytest.mark.parametrize(
+    ("obj", "needle"),
+    [
+        ([2, 0, False, [], []], "version"),
+        ([1, -1, False, [], []], "round"),
+        ([1, 0, 1, [], []], "done"),
+        ([1, 0, False, [1], []], "path"),
+        ([1, 0, False, [], [1, "x"]], "actions"),
+        ({"t": 1}, "5-element"),
+    ],
+)
+def test_bad_fields_are_named(obj, needle: str) -> None:
+    with pytest.raises(MessageError, match=needle):
+        PlanMessage.decode(msgpack.packb(obj))
+
+
+def test_sensor_keys() -> None:
+    assert sensor_key(7) == "s/7"
+    assert sensor_id_from_key("s/7") == 7
+    assert sensor_id_from_key("s/x") is None
+    assert sensor_id_from_key("p") is None
+    assert sensor_id_from_key("s/12345") is None

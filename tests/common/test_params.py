@@ -1,0 +1,68 @@
+"""Params: the paper's defaults, derived quantities (Eq. bit_abstr) and validation."""
+
+from __future__ import annotations
+
+import pytest
+
+from common.params import DEFAULT_PARAMS, ConfigError, Params, load_params
+
+
+def test_defaults_are_the_papers() -> None:
+    p = DEFAULT_PARAMS
+    assert (p.a, p.eps, p.v, p.gamma, p.beta) == (0.025, 0.501, 3.33, 0.9, 0.9)
+    assert (p.n_m, p.n_a, p.actor_view, p.sensor_view, p.T) == (24, 4, 5, 7, 60)
+    assert (p.start, p.goal) == ((6, 29), (43, 25))
+    assert p.lam(49) == pytest.approx(2.45)
+
+
+def test_bits_per_abstraction_eq_bit_abstr() -> None:
+    # n^theta = k n_m + n_a: full resolution 49 * 24 + 4, rows 7 * 24 + 4
+    assert DEFAULT_PARAMS.n_theta(49) == 1180
+    assert DEFAULT_PARAMS.n_theta(7) == 172
+    # variance not transmitted: n_m halved
+    assert DEFAULT_PARAMS.replace(transmit_variance=False).n_theta(49) == 592
+
+
+def test_toml_roundtrip(tmp_path) -> None:
+    f = tmp_path / "m.toml"
+    f.write_text("[params]\nell = 10\nstart = [1, 2]\nbeta = 1\ntransmit_variance = false\n")
+    p = load_params(f)
+    assert (p.ell, p.start, p.beta, p.transmit_variance) == (10, (1, 2), 1.0, False)
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("gamma = 1.0", "'gamma'"),
+        ("eps = 2", "'eps'"),
+        ("n_m = 23", "'n_m'"),
+        ("sensor_view = 6", "'sensor_view'"),
+        ("ell = 1.5", "'ell'"),
+        ("start = [1]", "'start'"),
+        ("transmit_variance = 1", "'transmit_variance'"),
+        ("colour = 3", "unknown parameter 'colour'"),
+        ("connectivity = 6", "'connectivity'"),
+    ],
+)
+def test_bad_fields_name_the_file_and_field(tmp_path, text: str, needle: str) -> None:
+    f = tmp_path / "bad.toml"
+    f.write_text(text + "\n")
+    with pytest.raises(ConfigError) as e:
+        load_params(f)
+    assert needle in str(e.value)
+    assert str(f) in str(e.value)
+
+
+def test_missing_and_garbled_files(tmp_path) -> None:
+    with pytest.raises(ConfigError, match="no such file"):
+        load_params(tmp_path / "nope.toml")
+    f = tmp_path / "garbled.toml"
+    f.write_bytes(b"\xff\xfe [[[")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_params(f)
+
+
+def test_params_are_frozen() -> None:
+    with pytest.raises(AttributeError):
+        DEFAULT_PARAMS.a = 1.0  # type: ignore[misc]
+    assert Params(ell=2).replace(ell=3).ell == 3

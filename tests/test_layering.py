@@ -1,0 +1,41 @@
+"""The numeric core imports no transport (STYLE.md, rule 1).
+
+Every module of the core packages is imported in a fresh interpreter, and the
+test fails if zenoh or pymavlink ended up in ``sys.modules``. Transport
+adapters are recognised by name (bus/zenoh/runtime/node/cli/vehicle ...).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+ADAPTER_WORDS = ("zenoh", "mavlink", "transport", "runtime", "cli", "vehicle", "launch", "process")
+
+
+def core_modules() -> list[str]:
+    mods = []
+    for pkg in ("common", "actor", "sensor"):
+        for f in sorted((ROOT / pkg).glob("*.py")):
+            if any(w in f.stem for w in ADAPTER_WORDS):
+                continue
+            mods.append(f"{pkg}.{f.stem}" if f.stem != "__init__" else pkg)
+    return mods
+
+
+def test_core_imports_no_transport() -> None:
+    mods = core_modules()
+    assert "common.grid" in mods and "common.params" in mods
+    code = (
+        "import importlib, sys\n"
+        f"for m in {mods!r}: importlib.import_module(m)\n"
+        "bad = sorted(k for k in sys.modules if k.split('.')[0] in ('zenoh', 'pymavlink'))\n"
+        "print(','.join(bad))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "", f"core modules pulled in a transport: {out.stdout}"
