@@ -109,7 +109,7 @@ class BusConformance:
             a.close()
             try:
                 a.publish("p", b"x")
-            except Exception:  # noqa: BLE001 - any refusal is fine, silence is not
+            except Exception:  # any refusal is fine, silence is not
                 return
             raise AssertionError("publish on a closed bus did not raise")
 

@@ -29,7 +29,7 @@ def test_values_are_read_only_copies() -> None:
 
 @pytest.mark.parametrize("bad", [np.full((2, 2), 1.5), np.full((2, 2), np.nan), np.zeros(3)])
 def test_bad_values_are_refused_with_the_source(bad) -> None:
-    with pytest.raises(MapError, match="demo.npy"):
+    with pytest.raises(MapError, match=r"demo\.npy"):
         GridMap(bad, source="demo.npy")
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import msgpack
 import pytest
 from hypothesis import given, settings
@@ -33,10 +35,8 @@ def test_layout_is_a_flat_array() -> None:
 @settings(derandomize=True, deadline=None, max_examples=400)
 @given(st.binary(max_size=64))
 def test_random_bytes_only_raise_message_error(data: bytes) -> None:
-    try:
+    with contextlib.suppress(MessageError):
         PlanMessage.decode(data)
-    except MessageError:
-        pass
 
 
 @pytest.mark.parametrize(
