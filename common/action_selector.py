@@ -29,6 +29,7 @@ Per Sensor ``s`` an MDP ``<L^s, U^s, R~^s, gamma, p>`` is solved at every step:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -206,6 +207,7 @@ def select_sensor_actions(
     for position in positions:
         cell = _check_cell(position)
         mdp = build_sensor_mdp(reward_map, cell, ell=int(ell), view=view, claimed=claimed)
+        mdp = _normalised(mdp)
         if greedy:
             _check_mdp(mdp.rewards, mdp.transitions, gamma, tol)
             scores = mdp.rewards[mdp.transitions[mdp.current]]
@@ -215,6 +217,20 @@ def select_sensor_actions(
         actions.append(SensorAction(_first_best(scores, tol)))
         claimed[mdp.states[:, 0], mdp.states[:, 1]] = True
     return actions
+
+
+def _normalised(mdp: SensorMdp) -> SensorMdp:
+    """The same MDP with rewards divided by their largest magnitude (when positive).
+
+    The optimal policy is unchanged by a positive scaling of the rewards, but
+    ``tol`` (value-iteration stop and tie width) becomes relative: far from
+    pi*_t the weights of Eq. (path_weights) are tiny (exp(-d^2 / 2v)), and an
+    absolute tolerance would call every move a tie and leave the Sensor still.
+    """
+    scale = float(np.max(np.abs(mdp.rewards))) if mdp.rewards.size else 0.0
+    if not scale > 0 or not np.isfinite(scale):
+        return mdp
+    return dataclasses.replace(mdp, rewards=mdp.rewards / scale)
 
 
 def sensor_action_selector(

@@ -341,3 +341,18 @@ def test_bad_input_raises_typed_errors() -> None:
     with pytest.raises(ActionSelectorError, match=r"\(H, W\)"):
         sensor_action_selector(np.ones(100), [], [(4, 4)], Params())
     assert issubclass(ActionSelectorError, TdeError)
+
+
+@pytest.mark.parametrize("greedy", [False, True])
+def test_tiny_rewards_still_steer_the_sensor(greedy: bool) -> None:
+    """Policy is scale-invariant: rewards of 1e-12 steer exactly like rewards of 1.
+
+    Far from pi*_t the path weights are ~exp(-d^2 / 2v), far below vi_tol; an
+    absolute tie tolerance would leave the Sensor in place (STAY) there.
+    """
+    R = np.zeros((21, 21))
+    R[10, 14] = 1.0  # seen only from the state to the right (view cols 8..14)
+    big = select_sensor_actions(R, [(10, 10)], ell=1, gamma=0.9, tol=1e-6, greedy=greedy)
+    tiny = select_sensor_actions(R * 1e-12, [(10, 10)], ell=1, gamma=0.9, tol=1e-6,
+                                 greedy=greedy)
+    assert big == tiny == [SensorAction.RIGHT]
