@@ -1,0 +1,122 @@
+"""The methods compared in the paper's experiments, and the choices the paper leaves open.
+
+=================  =========  ============  =========  ==================================
+method             Sensors    actions       variance   templates
+=================  =========  ============  =========  ==================================
+``uninformed``     none       -             -          -          (gives C_max)
+``tde``            any        Actor, MDP l  sent       all 10     (Scenario 1, l = 1, 2, 10)
+``greedy``         any        Actor, greedy sent       all 10
+``tde-single``     1          own MDP, l=1  not sent   all 10     (Scenario 2)
+``as``             1          square path   not sent   all 10     (psomiadis2023, AS)
+``fi``             1          square path   not sent   theta = 1  (psomiadis2023, FI)
+=================  =========  ============  =========  ==================================
+
+Predefined square (AS, FI): the Sensor's start cell is the square's top-left
+corner; the side is ``SQUARE_SIDE = 15`` cells so one lap is 4 * 15 = 60 = T
+steps; clockwise goes right first, counter-clockwise goes down first. When the
+square would leave the valid Sensor area it is shifted inside. Results of the
+two directions are averaged (see :mod:`sim.experiments`).
+
+Sensor starts are drawn uniformly from the valid Sensor cells (7 x 7 view on
+the map) within Chebyshev distance ``SENSOR_START_RADIUS = 16`` of the
+Actor's start (the paper's Fig. 7 starts lie within 16 of (6, 29)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.grid import Cell
+
+SQUARE_SIDE = 15
+SENSOR_START_RADIUS = 16
+
+
+@dataclass(frozen=True)
+class Method:
+    """How the Sensors are driven and what they send."""
+
+    name: str
+    selection: str | None  # Actor-side selection: "mdp", "greedy" or None
+    sensor_policy: str  # "central", "own" or "predefined"
+    transmit_variance: bool = True
+    thetas: tuple[int, ...] | None = None  # None: the whole codebook
+    direction: str = ""  # predefined square: "cw" or "ccw"
+
+
+def method(name: str, *, direction: str = "cw") -> Method:
+    """The named method (see the module table)."""
+    table = {
+        "uninformed": Method("uninformed", None, "central"),
+        "tde": Method("tde", "mdp", "central"),
+        "greedy": Method("greedy", "greedy", "central"),
+        "tde-single": Method("tde-single", None, "own", transmit_variance=False),
+        "as": Method("as", None, "predefined", transmit_variance=False, direction=direction),
+        "fi": Method("fi", None, "predefined", transmit_variance=False, thetas=(1,),
+                     direction=direction),
+    }
+    if name not in table:
+        raise ValueError(f"unknown method {name!r} (one of {', '.join(table)})")
+    return table[name]
+
+
+METHOD_NAMES = ("uninformed", "tde", "greedy", "tde-single", "as", "fi")
+
+
+def valid_sensor_cells(shape: tuple[int, int], view: int) -> np.ndarray:
+    """All cells where a Sensor's view fits on the map, as an (n, 2) array, row-major."""
+    r = view // 2
+    rows, cols = np.mgrid[r:shape[0] - r, r:shape[1] - r]
+    return np.stack([rows.ravel(), cols.ravel()], axis=1)
+
+
+def draw_sensor_starts(
+    rng: np.random.Generator, n: int, shape: tuple[int, int], view: int, near: Cell,
+    radius: int = SENSOR_START_RADIUS,
+) -> list[Cell]:
+    """``n`` distinct Sensor start cells, uniform over valid cells within ``radius`` of ``near``."""
+    cells = valid_sensor_cells(shape, view)
+    close = cells[np.maximum(abs(cells[:, 0] - near[0]), abs(cells[:, 1] - near[1])) <= radius]
+    if len(close) < n:
+        close = cells
+    pick = rng.choice(len(close), size=n, replace=False)
+    return [(int(close[i, 0]), int(close[i, 1])) for i in pick]
+
+
+def square_route(start: Cell, steps: int, shape: tuple[int, int], view: int,
+                 direction: str, side: int = SQUARE_SIDE) -> list[Cell]:
+    """The predefined square path as ``steps + 1`` cells, the first being ``start``.
+
+    The square's top-left corner is ``start`` shifted into the valid Sensor
+    area so that the whole square fits; when it had to shift, the Sensor
+    first flies to the corner by unit moves (rows first).
+    """
+    if direction not in ("cw", "ccw"):
+        raise ValueError(f"square direction must be 'cw' or 'ccw', got {direction!r}")
+    r = view // 2
+    side = max(1, min(side, shape[0] - 1 - 2 * r, shape[1] - 1 - 2 * r))
+    top = min(max(start[0], r), shape[0] - 1 - r - side)
+    left = min(max(start[1], r), shape[1] - 1 - r - side)
+    moves = [(0, 1), (1, 0), (0, -1), (-1, 0)] if direction == "cw" else \
+            [(1, 0), (0, 1), (-1, 0), (0, -1)]
+    route = [start, *lead_in(start, (top, left))]
+    k = 0
+    while len(route) < steps + 1:
+        dr, dc = moves[(k // side) % 4]
+        route.append((route[-1][0] + dr, route[-1][1] + dc))
+        k += 1
+    return route[: steps + 1]
+
+
+def lead_in(start: Cell, target: Cell) -> list[Cell]:
+    """Cells from ``start`` to ``target`` by unit moves (rows first), ``start`` excluded."""
+    out, (r, c) = [], start
+    while (r, c) != target:
+        if r != target[0]:
+            r += 1 if target[0] > r else -1
+        else:
+            c += 1 if target[1] > c else -1
+        out.append((r, c))
+    return out

@@ -1,0 +1,56 @@
+"""The simulated world: the ground-truth map gives each robot its local view.
+
+The Actor sees the 5 x 5 window around it exactly (clipped at the map edge);
+a Sensor sees its 7 x 7 window (Sensors stay where that window fits on the
+map). Robots move one cell per time step; Sensors fly over obstacles.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.grid import Cell, GridMap, window_fits, window_indices
+
+
+class World:
+    """Ground truth for one episode."""
+
+    def __init__(self, grid: GridMap, *, actor_view: int, sensor_view: int) -> None:
+        self.grid = grid
+        self.actor_view = actor_view
+        self.sensor_view = sensor_view
+
+    def actor_observation(self, cell: Cell) -> tuple[np.ndarray, np.ndarray]:
+        """Flat indices and exact values of the Actor's view at ``cell`` (off-map cells dropped)."""
+        idx = window_indices(cell, (self.actor_view, self.actor_view), self.grid.shape)
+        idx = idx[idx >= 0]
+        return idx, self.grid.flat[idx]
+
+    def sensor_window(self, cell: Cell) -> np.ndarray:
+        """The Sensor's full view at ``cell``, window-local row-major."""
+        size = (self.sensor_view, self.sensor_view)
+        if not window_fits(cell, size, self.grid.shape):
+            raise ValueError(f"Sensor view at {cell} does not fit on the map")
+        return self.grid.flat[window_indices(cell, size, self.grid.shape)]
+
+
+class SimulatedSensorBody:
+    """A Sensor body that moves exactly where it is told (direct kinematics)."""
+
+    def __init__(self, world: World, start: Cell) -> None:
+        self.world = world
+        self.cell = start
+        self.trajectory = [start]
+
+    def position(self) -> Cell:
+        return self.cell
+
+    def sense(self, position: Cell) -> np.ndarray:
+        return self.world.sensor_window(position)
+
+    def move_to(self, target: Cell) -> None:
+        dr, dc = target[0] - self.cell[0], target[1] - self.cell[1]
+        if abs(dr) + abs(dc) > 1:
+            raise ValueError(f"Sensor asked to jump from {self.cell} to {target}")
+        self.cell = target
+        self.trajectory.append(target)
