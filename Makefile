@@ -10,6 +10,9 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test,bench]'
+	# MAVProxy, a real ground station, for the ground-station tests: headless use needs
+	# only pyserial; its declared dependencies (vtk, opencv, ~1 GB) are not needed.
+	$(BIN)/pip install --quiet --no-deps mavproxy pyserial
 	touch $(STAMP)
 
 demo: $(STAMP)

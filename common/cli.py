@@ -16,6 +16,8 @@ from common.errors import TdeError
 
 # (module, attribute) pairs; each ``register(subparsers)`` adds its subcommand(s).
 _COMMANDS: list[str] = [
+    "sim.cli",
+    "sim.vehicle.cli",
     "bench.cli",
     "common.demo",
 ]

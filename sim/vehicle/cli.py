@@ -1,0 +1,181 @@
+"""``tde vehicle``: run one simulated copter behind MAVLink 2 endpoints.
+
+Settings come from built-in defaults, then the ``[vehicle]`` table of ``--config
+FILE`` (TOML, keys named as the flags with ``_`` for ``-``), then the flags. On start
+the vehicle prints one line to stdout, ``READY sysid=N ENDPOINT...`` with the endpoints
+as bound (``udpin:127.0.0.1:0`` picks a free port and reports it), and logs to stderr.
+SIGTERM or SIGINT stops it cleanly (exit status 0).
+
+For testing without the ``tde`` entry point: ``python -m sim.vehicle.cli --id 1 ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from common.errors import TdeError, UserError
+
+# name -> (kind, default, help); kind: float, int, bool, pair (two ints), str
+SETTINGS: dict[str, tuple[str, Any, str]] = {
+    "speedup": ("float", 1.0, "simulated seconds per wall second"),
+    "lockstep": ("bool", False, "advance time only on TDE_STEP commands (31010)"),
+    "telemetry_hz": ("float", 5.0, "SYS_STATUS / GLOBAL_POSITION_INT / LOCAL_POSITION_NED rate"),
+    "heartbeat_hz": ("float", 1.0, "HEARTBEAT / EXTENDED_SYS_STATE rate"),
+    "physics_dt": ("float", 0.02, "physics step, simulated seconds"),
+    "failsafe": ("float", 3.0, "wall seconds of silence before holding position (0: off)"),
+    "max_speed": ("float", 5.0, "horizontal speed limit, m/s"),
+    "max_climb": ("float", 2.5, "climb speed limit, m/s"),
+    "max_descent": ("float", 1.5, "descent speed limit, m/s"),
+    "max_accel": ("float", 2.5, "acceleration limit, m/s^2"),
+    "max_alt": ("float", 120.0, "altitude fence above home, m"),
+    "map_shape": ("pair", (64, 64), "map ROWS,COLS: the geofence"),
+    "home_cell": ("pair", (0, 0), "home cell ROW,COL"),
+    "cell_size": ("float", 5.0, "cell side, m"),
+    "home_lat": ("float", 33.7756, "home latitude, degrees"),
+    "home_lon": ("float", -84.3963, "home longitude, degrees"),
+    "home_alt": ("float", 290.0, "home ground altitude above mean sea level, m"),
+    "signing_key": ("str", None, "MAVLink 2 signing key: 64 hex digits or a passphrase"),
+}
+
+
+def _pair(text: str) -> tuple[int, int]:
+    parts = text.replace(" ", "").split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected two integers A,B, got {text!r}")
+    try:
+        return int(parts[0]), int(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected two integers A,B, got {text!r}") from None
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--id", type=int, required=True, help="MAVLink system id (1-255)")
+    p.add_argument("--mavlink", action="append", required=True, metavar="ENDPOINT",
+                   help="udpin:HOST:PORT, tcpin:HOST:PORT, udpout:... or tcp:... (repeatable)")
+    p.add_argument("--config", type=Path, help="TOML file with a [vehicle] table")
+    p.add_argument("--signing-key-file", type=Path, help="file holding the signing key")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    for name, (kind, default, text) in SETTINGS.items():
+        flag = "--" + name.replace("_", "-")
+        if kind == "bool":
+            p.add_argument(flag, action="store_true", default=None, help=text)
+        else:
+            conv = {"float": float, "int": int, "pair": _pair, "str": str}[kind]
+            p.add_argument(flag, type=conv, default=None, help=f"{text} (default {default})")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("vehicle", help="run a simulated MAVLink 2 copter")
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def _check_value(source: str, name: str, value: Any) -> Any:
+    kind = SETTINGS[name][0]
+    ok = {
+        "float": isinstance(value, int | float) and not isinstance(value, bool),
+        "int": isinstance(value, int) and not isinstance(value, bool),
+        "bool": isinstance(value, bool),
+        "pair": isinstance(value, list | tuple) and len(value) == 2
+        and all(isinstance(x, int) and not isinstance(x, bool) for x in value),
+        "str": isinstance(value, str),
+    }[kind]
+    if not ok:
+        raise UserError(f"{source}: {name} must be a {kind}, got {value!r}")
+    return tuple(value) if kind == "pair" else value
+
+
+def load_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """Defaults, then the ``[vehicle]`` table of ``args.config``, then the flags."""
+    settings = {name: default for name, (_, default, _) in SETTINGS.items()}
+    if args.config is not None:
+        try:
+            data = tomllib.loads(args.config.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise UserError(f"{args.config}: no such file") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+            raise UserError(f"{args.config}: not valid TOML: {e}") from None
+        table = data.get("vehicle", {})
+        if not isinstance(table, dict):
+            raise UserError(f"{args.config}: [vehicle] must be a table")
+        for key, value in table.items():
+            if key not in SETTINGS:
+                raise UserError(f"{args.config}: unknown vehicle setting {key!r} "
+                                f"(known: {', '.join(SETTINGS)})")
+            settings[key] = _check_value(str(args.config), key, value)
+    for name in SETTINGS:
+        value = getattr(args, name, None)
+        if value is not None:
+            settings[name] = value
+    if args.signing_key_file is not None:
+        try:
+            settings["signing_key"] = args.signing_key_file.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as e:
+            raise UserError(f"{args.signing_key_file}: cannot read the signing key: {e}") from None
+    return settings
+
+
+def build_config(sysid: int, s: dict[str, Any]) -> Any:
+    """A :class:`VehicleConfig` from merged settings (errors name the setting)."""
+    from sim.vehicle.geo import GeoFrame
+    from sim.vehicle.kinematics import KinematicLimits
+    from sim.vehicle.mavlink_vehicle import VehicleConfig, signing_key_from_text
+
+    geo = GeoFrame(map_shape=s["map_shape"], home_cell=s["home_cell"], cell_size_m=s["cell_size"],
+                   home_lat_deg=s["home_lat"], home_lon_deg=s["home_lon"],
+                   home_alt_amsl_m=s["home_alt"])
+    limits = KinematicLimits(max_speed_mps=s["max_speed"], max_climb_mps=s["max_climb"],
+                             max_descent_mps=s["max_descent"], max_accel_mps2=s["max_accel"])
+    key = s["signing_key"]
+    return VehicleConfig(
+        sysid=sysid, geo=geo, limits=limits, physics_dt_s=s["physics_dt"],
+        telemetry_hz=s["telemetry_hz"], heartbeat_hz=s["heartbeat_hz"],
+        failsafe_timeout_s=s["failsafe"] if s["failsafe"] > 0 else None,
+        lockstep=s["lockstep"], max_alt_m=s["max_alt"],
+        signing_key=signing_key_from_text(key) if key else None,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.vehicle.mavlink_vehicle import Vehicle, WallClock
+
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        stream=sys.stderr, format="vehicle %(levelname)s %(message)s")
+    settings = load_settings(args)
+    config = build_config(args.id, settings)
+    vehicle = Vehicle(config, list(args.mavlink), WallClock(settings["speedup"]))
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        print("READY", f"sysid={config.sysid}", *vehicle.endpoints, flush=True)
+        mode = "lockstep" if config.lockstep else f"speed-up {settings['speedup']:g}"
+        logging.getLogger("tde.vehicle").info(
+            "sysid %d serving %s (%s)", config.sysid, " ".join(vehicle.endpoints), mode)
+        vehicle.serve(stop)
+    finally:
+        vehicle.close()
+        logging.getLogger("tde.vehicle").info("stopped: %s", vehicle.stats)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="tde-vehicle", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except TdeError as e:
+        print(f"tde vehicle: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

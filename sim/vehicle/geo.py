@@ -1,0 +1,136 @@
+"""The one mapping between grid cells, local NED metres and latitude/longitude.
+
+Convention (the same one :mod:`common.grid` uses for cells)
+------------------------------------------------------------
+* A cell is ``(row, col)``; ``row`` grows southwards, ``col`` grows eastwards.
+* Local NED is the vehicle's frame: origin at the *centre* of the home cell,
+  on the ground; ``north`` and ``east`` in metres, ``down`` positive downwards
+  (so altitude above home is ``-down``).
+* The centre of cell ``(row, col)`` is at::
+
+      north_m = -(row - home_row) * cell_size_m
+      east_m  =  (col - home_col) * cell_size_m
+
+* A NED point belongs to the cell whose square (side ``cell_size_m``, centred
+  on the cell centre) contains it; on a shared edge the point goes to the
+  cell with the larger ``row`` / larger ``col`` (half-open squares).
+* Latitude/longitude use a flat-earth (equirectangular) approximation around
+  home on a sphere of radius :data:`EARTH_RADIUS_M` (the WGS-84 equatorial
+  radius): ``lat = home_lat + deg(north / R)``,
+  ``lon = home_lon + deg(east / (R cos(home_lat)))``. Over a 64 x 64 map of
+  5 m cells the approximation error is far below a millimetre of the
+  mapping's own inverse, which is all that matters here: every conversion in
+  tde goes through this module, in both directions.
+
+The geofence is the map edge: a horizontal NED point is inside when its cell
+is on the map (:meth:`GeoFrame.contains_ned`).
+
+Pure: no I/O, no transport imports.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from common.errors import TdeError
+from common.grid import Cell
+
+#: Sphere radius of the flat-earth approximation, metres (WGS-84 equatorial radius).
+EARTH_RADIUS_M = 6_378_137.0
+
+#: Default home: the Georgia Tech campus, Atlanta (degrees, metres above mean sea level).
+DEFAULT_HOME_LAT_DEG = 33.7756
+DEFAULT_HOME_LON_DEG = -84.3963
+DEFAULT_HOME_ALT_AMSL_M = 290.0
+
+
+class GeoError(TdeError, ValueError):
+    """A geographic frame is invalid; the message names the field."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class GeoFrame:
+    """Where the grid map lies on the Earth (see the module docstring for the convention).
+
+    ``map_shape`` is ``(height, width)`` in cells, ``home_cell`` is ``(row, col)``,
+    ``cell_size_m`` is the side of a cell in metres, ``home_lat_deg`` and
+    ``home_lon_deg`` are the home cell centre in degrees, ``home_alt_amsl_m`` is
+    the ground altitude at home above mean sea level, in metres.
+    """
+
+    map_shape: tuple[int, int] = (64, 64)
+    home_cell: Cell = (0, 0)
+    cell_size_m: float = 5.0
+    home_lat_deg: float = DEFAULT_HOME_LAT_DEG
+    home_lon_deg: float = DEFAULT_HOME_LON_DEG
+    home_alt_amsl_m: float = DEFAULT_HOME_ALT_AMSL_M
+
+    def __post_init__(self) -> None:
+        h, w = self.map_shape
+        if int(h) != h or int(w) != w or h < 1 or w < 1:
+            raise GeoError(f"map_shape must be two positive integers, got {self.map_shape}")
+        r, c = self.home_cell
+        if int(r) != r or int(c) != c or not (0 <= r < h and 0 <= c < w):
+            raise GeoError(f"home_cell {self.home_cell} is not a cell of the {h}x{w} map")
+        if not (math.isfinite(self.cell_size_m) and self.cell_size_m > 0):
+            raise GeoError(f"cell_size_m must be a positive number of metres, "
+                           f"got {self.cell_size_m}")
+        if not (math.isfinite(self.home_lat_deg) and -80.0 <= self.home_lat_deg <= 80.0):
+            raise GeoError(
+                f"home_lat_deg must lie in [-80, 80] degrees (flat-earth frame), "
+                f"got {self.home_lat_deg}"
+            )
+        if not (math.isfinite(self.home_lon_deg) and -180.0 <= self.home_lon_deg <= 180.0):
+            raise GeoError(f"home_lon_deg must lie in [-180, 180] degrees, got {self.home_lon_deg}")
+        if not math.isfinite(self.home_alt_amsl_m):
+            raise GeoError(f"home_alt_amsl_m must be finite, got {self.home_alt_amsl_m}")
+        object.__setattr__(self, "map_shape", (int(h), int(w)))
+        object.__setattr__(self, "home_cell", (int(r), int(c)))
+
+    # -- cells <-> local NED --------------------------------------------------
+    def cell_to_ned(self, cell: Cell) -> tuple[float, float]:
+        """Centre of ``cell`` as ``(north_m, east_m)`` (the cell need not be on the map)."""
+        row, col = cell
+        return (
+            -(row - self.home_cell[0]) * self.cell_size_m,
+            (col - self.home_cell[1]) * self.cell_size_m,
+        )
+
+    def ned_to_cell(self, north_m: float, east_m: float) -> Cell:
+        """The cell whose square contains ``(north_m, east_m)`` (possibly off the map)."""
+        row = self.home_cell[0] + math.floor(-north_m / self.cell_size_m + 0.5)
+        col = self.home_cell[1] + math.floor(east_m / self.cell_size_m + 0.5)
+        return int(row), int(col)
+
+    def contains_cell(self, cell: Cell) -> bool:
+        return 0 <= cell[0] < self.map_shape[0] and 0 <= cell[1] < self.map_shape[1]
+
+    def contains_ned(self, north_m: float, east_m: float) -> bool:
+        """Geofence test: True when the point lies over the map (NaN or inf: False)."""
+        if not (math.isfinite(north_m) and math.isfinite(east_m)):
+            return False
+        return self.contains_cell(self.ned_to_cell(north_m, east_m))
+
+    # -- local NED <-> latitude / longitude ----------------------------------
+    def ned_to_latlon(self, north_m: float, east_m: float) -> tuple[float, float]:
+        """Equirectangular: ``(lat_deg, lon_deg)`` of a local NED point."""
+        lat = self.home_lat_deg + math.degrees(north_m / EARTH_RADIUS_M)
+        lon = self.home_lon_deg + math.degrees(east_m / (EARTH_RADIUS_M * self._cos_lat))
+        return lat, lon
+
+    def latlon_to_ned(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        """Inverse of :meth:`ned_to_latlon`: ``(north_m, east_m)``."""
+        north = math.radians(lat_deg - self.home_lat_deg) * EARTH_RADIUS_M
+        east = math.radians(lon_deg - self.home_lon_deg) * EARTH_RADIUS_M * self._cos_lat
+        return north, east
+
+    def cell_to_latlon(self, cell: Cell) -> tuple[float, float]:
+        return self.ned_to_latlon(*self.cell_to_ned(cell))
+
+    def latlon_to_cell(self, lat_deg: float, lon_deg: float) -> Cell:
+        return self.ned_to_cell(*self.latlon_to_ned(lat_deg, lon_deg))
+
+    @property
+    def _cos_lat(self) -> float:
+        return math.cos(math.radians(self.home_lat_deg))

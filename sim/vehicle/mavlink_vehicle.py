@@ -1,0 +1,417 @@
+"""A simulated multicopter behind a MAVLink 2 shim, speaking like ArduPilot Copter SITL.
+
+The flight itself is :mod:`sim.vehicle.kinematics` (pure); this module only turns
+MAVLink messages into transitions of that model, streams telemetry and keeps time.
+The message set and the COMMAND_ACK results are listed in ``docs/vehicle.md``.
+
+Time. Simulated time advances in fixed physics steps of ``physics_dt_s``; the
+step counter ``k`` is the vehicle's clock (``time_boot_ms = k * dt``) and every
+periodic message is sent on steps that are multiples of its interval, so the
+telemetry is a function of the step counter and the commands only.
+
+* Real time with a speed-up (default): the injected :class:`Clock` says how much
+  simulated time has passed (``sim time = factor * wall time`` for
+  :class:`WallClock`); the vehicle integrates the steps due.
+* Lockstep (``lockstep=True``): simulated time only moves when the controller
+  sends ``COMMAND_LONG(MAV_CMD_TDE_STEP = MAV_CMD_USER_1 = 31010, param1 = seconds)``;
+  the vehicle integrates ``round(seconds / dt)`` steps as fast as it can, sends the
+  telemetry due on them, then acknowledges with ``result_param2 = time_boot_ms``.
+  Two runs with the same commands give the same telemetry. The failsafe is off.
+
+Failsafe. In real time, a vehicle that has heard no valid message for
+``failsafe_timeout_s`` wall seconds while armed switches to BRAKE (holds position),
+reports MAV_STATE_CRITICAL in its HEARTBEAT and says so in a STATUSTEXT.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ["MAVLINK20"] = "1"  # must precede the pymavlink import
+
+import contextlib
+import hashlib
+import logging
+import math
+import select
+import socket
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from pymavlink import mavutil
+
+from common.errors import TdeError
+from sim.vehicle import kinematics as kin
+from sim.vehicle.commands import MAV_CMD_TDE_STEP as MAV_CMD_TDE_STEP  # re-exported
+from sim.vehicle.commands import CommandHandler
+from sim.vehicle.geo import GeoFrame
+from sim.vehicle.telemetry import Telemetry
+
+ml: Any = mavutil.mavlink
+log = logging.getLogger("tde.vehicle")
+
+ENDPOINT_SCHEMES = ("udpin", "udpout", "tcpin", "tcp")
+
+
+class VehicleError(TdeError, ValueError):
+    """Bad vehicle configuration or endpoint; the message names the field."""
+
+
+# -- clocks --------------------------------------------------------------------------
+
+
+class Clock(Protocol):
+    """Simulated time source. ``now()`` and ``sleep()`` are in simulated seconds;
+    ``factor`` is simulated seconds per wall second."""
+
+    factor: float
+
+    def now(self) -> float: ...
+
+    def sleep(self, seconds: float) -> None: ...
+
+
+class WallClock:
+    """Real time sped up: ``now() = factor * (wall seconds since creation)``."""
+
+    def __init__(self, factor: float = 1.0) -> None:
+        if not (math.isfinite(factor) and factor > 0):
+            raise VehicleError(f"speed-up factor must be a positive number, got {factor}")
+        self.factor = float(factor)
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        return self.factor * (time.monotonic() - self._t0)
+
+    def sleep(self, seconds: float) -> None:
+        time.sleep(max(0.0, seconds) / self.factor)
+
+
+class ManualClock:
+    """A clock that only moves when told to (tests): ``sleep`` advances it at once."""
+
+    def __init__(self, start: float = 0.0, factor: float = 1.0) -> None:
+        self.factor = float(factor)
+        self._t = float(start)
+
+    def now(self) -> float:
+        return self._t
+
+    def sleep(self, seconds: float) -> None:
+        self._t += max(0.0, seconds)
+
+
+# -- configuration ----------------------------------------------------------------------
+
+
+def signing_key_from_text(text: str) -> bytes:
+    """A 32-byte MAVLink 2 signing key: 64 hex digits as they are, anything else is a
+    passphrase hashed with SHA-256 (the convention of MAVProxy's ``signing setup``)."""
+    text = text.strip()
+    if not text:
+        raise VehicleError("signing key: empty")
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            pass
+    return hashlib.sha256(text.encode("utf-8")).digest()
+
+
+@dataclass(frozen=True, kw_only=True)
+class VehicleConfig:
+    """Everything a vehicle needs besides its endpoints and clock.
+
+    Rates are in Hz of simulated time; ``failsafe_timeout_s`` is in wall seconds
+    (None: no failsafe); ``max_alt_m`` is the altitude fence above home, metres."""
+
+    sysid: int = 1
+    compid: int = 1
+    geo: GeoFrame = field(default_factory=GeoFrame)
+    limits: kin.KinematicLimits = field(default_factory=kin.KinematicLimits)
+    physics_dt_s: float = 0.02
+    telemetry_hz: float = 5.0
+    heartbeat_hz: float = 1.0
+    failsafe_timeout_s: float | None = 3.0
+    lockstep: bool = False
+    max_alt_m: float = 120.0
+    signing_key: bytes | None = None
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (("sysid", 1, 255), ("compid", 1, 255)):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and lo <= v <= hi):
+                raise VehicleError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
+        positive = ["physics_dt_s", "telemetry_hz", "heartbeat_hz", "max_alt_m"]
+        if self.failsafe_timeout_s is not None:
+            positive.append("failsafe_timeout_s")
+        for name in positive:
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise VehicleError(f"{name} must be a positive number, got {v!r}")
+        if self.physics_dt_s > 1.0:
+            raise VehicleError(f"physics_dt_s must be at most 1 s, got {self.physics_dt_s}")
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise VehicleError(f"signing_key must be 32 bytes, got {len(self.signing_key)}")
+
+    def interval_steps(self, hz: float) -> int:
+        """Physics steps between two messages sent at ``hz`` (at least one)."""
+        return max(1, round(1.0 / (hz * self.physics_dt_s)))
+
+
+def check_endpoint(endpoint: str) -> tuple[str, str, int]:
+    """Split ``scheme:host:port`` (schemes: udpin, udpout, tcpin, tcp), naming what is wrong."""
+    parts = endpoint.split(":")
+    if len(parts) != 3 or parts[0] not in ENDPOINT_SCHEMES or not parts[1]:
+        raise VehicleError(
+            f"endpoint {endpoint!r}: expected SCHEME:HOST:PORT with SCHEME one of "
+            f"{', '.join(ENDPOINT_SCHEMES)}"
+        )
+    try:
+        port = int(parts[2])
+    except ValueError:
+        raise VehicleError(f"endpoint {endpoint!r}: port {parts[2]!r} is not a number") from None
+    if not 0 <= port <= 65535:
+        raise VehicleError(f"endpoint {endpoint!r}: port {port} out of range")
+    return parts[0], parts[1], port
+
+
+def open_link(endpoint: str, *, sysid: int, compid: int, signing_key: bytes | None,
+              link_id: int = 0) -> Any:
+    """Open one pymavlink connection (``udpin``/``tcpin`` bind; port 0 picks a free one)."""
+    check_endpoint(endpoint)
+    try:
+        conn = mavutil.mavlink_connection(
+            endpoint, source_system=sysid, source_component=compid, autoreconnect=True,
+            udp_timeout=10.0,
+        )
+    except OSError as e:
+        raise VehicleError(f"endpoint {endpoint!r}: cannot open: {e}") from None
+    if signing_key is not None:
+        conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=None,
+                           link_id=link_id)
+    return conn
+
+
+def bound_endpoint(conn: Any, endpoint: str) -> str:
+    """The endpoint as actually bound (resolves port 0 of ``udpin``/``tcpin``)."""
+    scheme, _, _ = check_endpoint(endpoint)
+    attr = {"udpin": "port", "tcpin": "listen"}.get(scheme)
+    sock = getattr(conn, attr, None) if attr else None
+    if sock is None:
+        return endpoint
+    host, port = sock.getsockname()[:2]
+    return f"{scheme}:{host}:{port}"
+
+
+def _reap_closed_tcp(conn: Any) -> None:
+    """pymavlink's ``tcpin`` never notices a client that hung up; free the slot."""
+    if not isinstance(conn, mavutil.mavtcpin) or conn.port is None:
+        return
+    try:
+        data = conn.port.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT)
+    except BlockingIOError:
+        return
+    except OSError:
+        data = b""
+    if data == b"":
+        conn.port.close()
+        conn.port = None
+        conn.fd = conn.listen.fileno()
+
+
+@dataclass
+class VehicleStats:
+    """Counters the vehicle keeps of what it heard and what it refused."""
+
+    messages: int = 0
+    malformed: int = 0
+    bad_signature: int = 0
+    ignored: int = 0
+    not_for_me: int = 0
+    duplicates: int = 0
+    handler_errors: int = 0
+    refused_targets: int = 0
+    accepted_targets: int = 0
+    failsafes: int = 0
+    acks: Counter[str] = field(default_factory=Counter)
+
+
+# -- the vehicle -------------------------------------------------------------------------
+
+
+class Vehicle:
+    """One simulated copter serving one or more MAVLink endpoints.
+
+    Telemetry goes to every endpoint; each COMMAND_ACK goes back on the endpoint the
+    command came in on. Drive it with :meth:`serve` (a loop until ``stop`` is set) or,
+    in tests, step by step with :meth:`handle_incoming` and :meth:`advance_to`."""
+
+    def __init__(self, config: VehicleConfig, endpoints: list[str], clock: Clock | None = None):
+        if not endpoints:
+            raise VehicleError("a vehicle needs at least one MAVLink endpoint")
+        self.config = config
+        self.clock: Clock = clock if clock is not None else WallClock()
+        self.state = kin.CopterState()
+        self.stats = VehicleStats()
+        self.steps = 0
+        self._last_heard = self.clock.now()
+        self.links: list[Any] = []
+        try:
+            for i, ep in enumerate(endpoints):
+                self.links.append(open_link(ep, sysid=config.sysid, compid=config.compid,
+                                            signing_key=config.signing_key, link_id=i))
+        except VehicleError:
+            self.close()
+            raise
+        self.endpoints = [bound_endpoint(c, ep)
+                          for c, ep in zip(self.links, endpoints, strict=True)]
+        self.telemetry = Telemetry(self)
+        self.commands = CommandHandler(self)
+
+    # -- time ---------------------------------------------------------------------------
+    @property
+    def sim_time_s(self) -> float:
+        return self.steps * self.config.physics_dt_s
+
+    @property
+    def time_boot_ms(self) -> int:
+        return round(self.steps * self.config.physics_dt_s * 1000.0)
+
+    def advance_steps(self, n: int) -> None:
+        """Integrate ``n`` physics steps, sending the telemetry due on each."""
+        dt = self.config.physics_dt_s
+        for _ in range(n):
+            was_armed = self.state.armed
+            self.state = kin.step(self.state, self.config.limits, dt)
+            self.steps += 1
+            if was_armed and not self.state.armed:
+                self.statustext(ml.MAV_SEVERITY_INFO, "Landed, disarmed")
+            self.telemetry.send_due(self.steps)
+
+    def advance_to(self, sim_time_s: float) -> None:
+        """Integrate every whole step up to ``sim_time_s`` (real-time mode)."""
+        n = math.floor(sim_time_s / self.config.physics_dt_s + 1e-9) - self.steps
+        if n > 0:
+            self.advance_steps(n)
+
+    # -- receiving ------------------------------------------------------------------------
+    def wait_input(self, timeout_s: float) -> None:
+        """Block until a link is readable or ``timeout_s`` wall seconds pass."""
+        fds = [c.fd for c in self.links if c.fd is not None]
+        if fds and timeout_s > 0:
+            select.select(fds, [], [], timeout_s)
+
+    def handle_incoming(self, max_messages: int = 1000) -> int:
+        """Read and handle every message waiting on every link (non-blocking)."""
+        handled = 0
+        for conn in self.links:
+            _reap_closed_tcp(conn)
+            for msg in self._read(conn, max_messages):
+                handled += 1
+                self._dispatch(conn, msg)
+        return handled
+
+    def _read(self, conn: Any, max_messages: int) -> list[Any]:
+        """Messages waiting on ``conn``. A UDP datagram is parsed on its own: bytes left
+        over are a truncated packet and are dropped, so they cannot swallow the start of
+        the next datagram (pymavlink would keep them in the parser)."""
+        out: list[Any] = []
+        udp = isinstance(conn, mavutil.mavudp)
+        parser = conn.mav
+        while len(out) < max_messages:
+            try:
+                if not udp:
+                    msg = conn.recv_msg()
+                    if msg is None:
+                        break
+                    out.append(msg)
+                    continue
+                data = conn.recv()
+                if not data:
+                    break
+                out.extend(parser.parse_buffer(bytearray(data)) or [])
+            except (OSError, ml.MAVError, ValueError) as e:
+                self.stats.malformed += 1
+                log.debug("receive error: %s", e)
+                if not udp:
+                    break
+            if udp and parser.buf_len() > 0:
+                parser.buf, parser.buf_index = bytearray(), 0
+                parser.expected_length = ml.HEADER_LEN_V1 + 2
+                self.stats.malformed += 1
+        return out
+
+    def _dispatch(self, conn: Any, msg: Any) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            if "signature" in str(getattr(msg, "reason", "")).lower():
+                self.stats.bad_signature += 1
+            else:
+                self.stats.malformed += 1
+            return
+        if (msg.get_srcSystem(), msg.get_srcComponent()) == (self.config.sysid, self.config.compid):
+            return  # our own echo
+        self.stats.messages += 1
+        self._heard()
+        try:
+            self.commands.dispatch(conn, msg)
+        except (ValueError, TypeError, OverflowError, ml.MAVError) as e:
+            self.stats.handler_errors += 1
+            log.warning("could not handle %s: %s", mtype, e)
+
+    def _heard(self) -> None:
+        self._last_heard = self.clock.now()
+        if self.state.failsafe:
+            self.state = kin.clear_failsafe(self.state)
+            self.statustext(ml.MAV_SEVERITY_NOTICE, "Controller link regained")
+
+    def check_failsafe(self) -> None:
+        """Enter the failsafe if armed and silent for ``failsafe_timeout_s`` wall seconds."""
+        timeout = self.config.failsafe_timeout_s
+        if timeout is None or self.config.lockstep or self.state.failsafe or not self.state.armed:
+            return
+        silent_wall_s = (self.clock.now() - self._last_heard) / self.clock.factor
+        if silent_wall_s >= timeout:
+            self.state = kin.enter_failsafe(self.state)
+            self.stats.failsafes += 1
+            self.statustext(ml.MAV_SEVERITY_CRITICAL,
+                            f"Failsafe: no controller for {timeout:g}s, holding")
+            log.warning("failsafe: controller silent for %.1f s, holding position", silent_wall_s)
+
+    # -- serving ---------------------------------------------------------------------------
+    def service(self, max_wait_s: float = 0.05) -> None:
+        """One iteration of the serving loop: wait briefly, handle input, advance time."""
+        if self.config.lockstep:
+            self.wait_input(max_wait_s)
+            self.handle_incoming()
+            return
+        next_step = (self.steps + 1) * self.config.physics_dt_s
+        wait = (next_step - self.clock.now()) / self.clock.factor
+        self.wait_input(min(max_wait_s, max(0.0, wait)))
+        self.handle_incoming()
+        self.advance_to(self.clock.now())
+        self.check_failsafe()
+
+    def serve(self, stop: Any) -> None:
+        """Serve until ``stop.is_set()`` (a ``threading.Event`` or alike)."""
+        while not stop.is_set():
+            self.service()
+
+    def close(self) -> None:
+        for conn in self.links:
+            with contextlib.suppress(OSError):
+                conn.close()
+        self.links = []
+
+    # -- sending ---------------------------------------------------------------------------
+    def broadcast(self, send: Any) -> None:
+        """Call ``send(mav)`` for every link's MAVLink encoder (telemetry goes everywhere)."""
+        for conn in self.links:
+            send(conn.mav)
+
+    def statustext(self, severity: int, text: str) -> None:
+        data = text.encode("ascii", "replace")[:50]
+        self.broadcast(lambda mav: mav.statustext_send(severity, data))
