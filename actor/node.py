@@ -1,0 +1,185 @@
+"""The Actor's per-round behaviour (node logic), the same in the simulator and the Zenoh peer.
+
+Round ``t``, with the Actor at ``p^A_t`` (its own 5 x 5 view already recorded):
+
+1. :meth:`ActorLogic.plan` decodes everything accepted so far (Eq. decod_paper
+   over C^A_t), plans pi*_t (Eq. path), and, with central selection, computes
+   h_t (Eq. bounds), W_t and R_t (Eq. path_weights, reward) and every active
+   Sensor's action u^s_t (Algorithm 1); the runner publishes the plan;
+2. :meth:`ActorLogic.receive` checks each Sensor payload (typed verdicts:
+   accepted, malformed, stale, duplicate, forged) and holds the accepted ones;
+3. :meth:`ActorLogic.close_round` adds the round's payloads to C^A_t in
+   sensor-id order (so the result never depends on arrival order);
+4. :meth:`ActorLogic.advance` moves one cell along pi*_t; the runner then
+   records the view at the new cell with :meth:`ActorLogic.observe`.
+
+The Actor tracks each Sensor's position from the payload headers and the
+actions it sent (a Sensor's header position of round t, moved by u^s_t).
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from actor.planner import plan_path
+from common.action_selector import SensorAction, sensor_action_selector, valid_sensor_position
+from common.codebook import Codebook
+from common.codec import CodecError, PayloadFormat, decode_message, to_abstraction
+from common.decoder import IncrementalDecoder
+from common.grid import Cell
+from common.messages import PlanMessage, sensor_id_from_key
+from common.params import Params
+
+log = logging.getLogger(__name__)
+
+SELECTIONS = ("mdp", "greedy", None)
+
+
+class Verdict(enum.Enum):
+    """What the Actor did with one uplink payload."""
+
+    ACCEPTED = "accepted"
+    MALFORMED = "malformed"
+    STALE = "stale"
+    DUPLICATE = "duplicate"
+    FORGED = "forged"
+
+
+@dataclass
+class ActorStats:
+    """Counters of uplink traffic, per verdict and per Sensor."""
+
+    verdicts: Counter = field(default_factory=Counter)
+    body_bits: Counter = field(default_factory=Counter)
+    payload_bytes: Counter = field(default_factory=Counter)
+    messages: Counter = field(default_factory=Counter)
+
+
+class ActorLogic:
+    """Transport-free node logic of the Actor."""
+
+    def __init__(
+        self,
+        *,
+        params: Params,
+        codebook: Codebook,
+        fmt: PayloadFormat,
+        map_shape: tuple[int, int],
+        selection: str | None,
+        sensor_starts: dict[int, Cell] | None = None,
+    ) -> None:
+        if selection not in SELECTIONS:
+            raise ValueError(f"unknown selection {selection!r} (one of {SELECTIONS})")
+        self.params = params
+        self.codebook = codebook
+        self.fmt = fmt
+        self.map_shape = map_shape
+        self.selection = selection
+        n = map_shape[0] * map_shape[1]
+        self.decoder = IncrementalDecoder(n)
+        self.position: Cell = params.start
+        self.trajectory: list[Cell] = [params.start]
+        self.sensor_positions: dict[int, Cell] = dict(sensor_starts or {})
+        self.actions: dict[int, int] = {}
+        self.round = 0
+        self.path: tuple[Cell, ...] = ()
+        self.pending: dict[int, tuple] = {}
+        self.seen: set[tuple[int, int]] = set()
+        self.stats = ActorStats()
+
+    # -- sensing and planning --------------------------------------------------
+    def observe(self, cells: np.ndarray, values: np.ndarray) -> None:
+        """Record the Actor's own exact observations (alpha_j x = o_j)."""
+        self.decoder.observe_exact(cells, values)
+
+    def estimate(self) -> np.ndarray:
+        """xhat*_t on the map grid, Eq. (decod_paper) over C^A_t."""
+        return self.decoder.decode().xhat.reshape(self.map_shape)
+
+    def uncertainty(self) -> np.ndarray:
+        """h_t on the map grid, Eq. (bounds) over C^A_t."""
+        return self.decoder.uncertainty_bound().reshape(self.map_shape)
+
+    def plan(self, t: int, active: list[int]) -> PlanMessage:
+        """pi*_t from the current estimate and, with central selection, every u^s_t."""
+        p = self.params
+        self.round = t
+        xhat = self.estimate()
+        result = plan_path(xhat, self.position, p.goal, a=p.a, eps=p.eps,
+                           connectivity=p.connectivity)
+        self.path = result.path or (self.position,)
+        self.actions = {}
+        ids = sorted(s for s in active if s in self.sensor_positions)
+        if self.selection is not None and ids:
+            h = self.uncertainty()
+            chosen = sensor_action_selector(
+                h, self.path, [self.sensor_positions[s] for s in ids], p,
+                greedy=self.selection == "greedy",
+            )
+            self.actions = {s: int(a) for s, a in zip(ids, chosen, strict=True)}
+        for s in ids:
+            self.sensor_positions[s] = self._moved(self.sensor_positions[s], s)
+        return PlanMessage(t=t, path=self.path, actions=dict(self.actions))
+
+    def _moved(self, cell: Cell, sensor: int) -> Cell:
+        dr, dc = SensorAction(self.actions.get(sensor, 0)).delta
+        nxt = (cell[0] + dr, cell[1] + dc)
+        return nxt if valid_sensor_position(nxt, self.map_shape, self.params.sensor_view) else cell
+
+    # -- uplink ----------------------------------------------------------------
+    def receive(self, key: str, payload: bytes) -> Verdict:
+        """Check one Sensor payload of the current round and hold it if acceptable."""
+        verdict = self._judge(key, payload)
+        self.stats.verdicts[verdict] += 1
+        if verdict is not Verdict.ACCEPTED:
+            log.info("actor: %s payload on %r (%d bytes)", verdict.value, key, len(payload))
+        return verdict
+
+    def _judge(self, key: str, payload: bytes) -> Verdict:
+        sender = sensor_id_from_key(key)
+        try:
+            msg = decode_message(payload, self.codebook, self.fmt, self.map_shape)
+        except CodecError as e:
+            log.warning("actor: malformed payload from %r: %s", key, e)
+            return Verdict.MALFORMED
+        if sender is None or msg.sensor_id != sender:
+            return Verdict.FORGED
+        if (msg.sensor_id, msg.t) in self.seen:
+            return Verdict.DUPLICATE
+        if msg.t != self.round:
+            return Verdict.STALE
+        self.seen.add((msg.sensor_id, msg.t))
+        ab = to_abstraction(msg, self.codebook, self.fmt, self.map_shape)
+        self.pending[msg.sensor_id] = (msg, ab)
+        self.stats.body_bits[msg.sensor_id] += self.fmt.body_bits(ab.k)
+        self.stats.payload_bytes[msg.sensor_id] += len(payload)
+        self.stats.messages[msg.sensor_id] += 1
+        self.sensor_positions[msg.sensor_id] = msg.position
+        self.sensor_positions[msg.sensor_id] = self._moved(msg.position, msg.sensor_id)
+        return Verdict.ACCEPTED
+
+    def close_round(self) -> list[int]:
+        """Add this round's accepted payloads to C^A_t, in sensor-id order; returns the ids."""
+        ids = sorted(self.pending)
+        for s in ids:
+            ab = self.pending[s][1]
+            self.decoder.add(ab)
+        self.pending.clear()
+        return ids
+
+    # -- moving ----------------------------------------------------------------
+    @property
+    def at_goal(self) -> bool:
+        return self.position == self.params.goal
+
+    def advance(self) -> Cell:
+        """Move one cell along pi*_t (stay when already at the goal or without a path)."""
+        if not self.at_goal and len(self.path) > 1:
+            self.position = self.path[1]
+        self.trajectory.append(self.position)
+        return self.position

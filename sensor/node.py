@@ -1,0 +1,182 @@
+"""A Sensor's per-round behaviour (node logic), the same in the simulator and the Zenoh peer.
+
+Each round ``t`` the Sensor, at ``p^s_t`` (where its body really is: the
+simulated world, or the vehicle's telemetry):
+
+1. reads the Actor's plan of round ``t`` (path pi*_t, its action u^s_t);
+2. senses its 7 x 7 window and records it (x~);
+3. turns pi*_t into the weights W_t (Eq. path_weights, the "Path Converter"),
+   runs the encoder (Eq. encoder) and publishes the bit-exact payload;
+4. adds the sent abstraction to its own constraint set C^s_t;
+5. picks its next cell: the Actor's action (central selection, Scenario 1),
+   its own value iteration on its own uncertainty (single Sensor,
+   Scenario 2), or the next cell of a predefined path (AS and FI baselines).
+
+A move that would leave the valid Sensor area (the 7 x 7 view must fit on
+the map) is replaced by STAY. :class:`SensorLogic` holds no transport;
+:class:`SensorNode` binds it to a :class:`~common.bus.Bus` and a body.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from common.action_selector import SensorAction, select_sensor_actions, valid_sensor_position
+from common.bus import Bus
+from common.codebook import Codebook
+from common.codec import PayloadFormat
+from common.errors import TdeError
+from common.grid import Cell
+from common.messages import PLAN_KEY, MessageError, PlanMessage, sensor_key
+from common.params import Params
+from common.weights import path_weights, task_driven_reward
+from sensor.encoder import Encoder
+
+log = logging.getLogger(__name__)
+
+POLICIES = ("central", "own", "predefined")
+
+
+@dataclass(frozen=True)
+class SensorStep:
+    """What one round produced: the payload sent, its theta and body bits, the next cell."""
+
+    t: int
+    position: Cell
+    theta: int
+    payload: bytes
+    body_bits: int
+    target: Cell
+
+
+class SensorLogic:
+    """Transport-free node logic of Sensor ``sensor_id``."""
+
+    def __init__(
+        self,
+        *,
+        sensor_id: int,
+        params: Params,
+        codebook: Codebook,
+        fmt: PayloadFormat,
+        map_shape: tuple[int, int],
+        policy: str = "central",
+        route: Sequence[Cell] = (),
+        thetas: tuple[int, ...] | None = None,
+    ) -> None:
+        if policy not in POLICIES:
+            raise ValueError(f"unknown Sensor policy {policy!r} (one of {POLICIES})")
+        if policy == "predefined" and not route:
+            raise ValueError("a predefined-path Sensor needs a route")
+        if codebook.window != (params.sensor_view, params.sensor_view):
+            raise ValueError(f"codebook window {codebook.window} does not match the Sensor view "
+                             f"{params.sensor_view}x{params.sensor_view}")
+        self.sensor_id = sensor_id
+        self.params = params
+        self.map_shape = map_shape
+        self.policy = policy
+        self.route = tuple(route)
+        self.encoder = Encoder(
+            sensor_id=sensor_id, params=params, codebook=codebook, fmt=fmt,
+            map_shape=map_shape, thetas=thetas,
+        )
+        self.view = params.sensor_view
+        self.last_round = -1
+
+    def step(self, plan: PlanMessage, position: Cell, window_values: np.ndarray) -> SensorStep:
+        """One round at ``position`` (the body's real position) given the plan of round t."""
+        enc = self.encoder
+        enc.observe(position, window_values)
+        weights = path_weights(plan.path, self.map_shape, v=self.params.v)
+        choice = enc.choose(position, window_values, weights, plan.t)
+        enc.commit(choice.abstraction)
+        self.last_round = plan.t
+        target = self._next_cell(plan, position, weights)
+        return SensorStep(
+            t=plan.t, position=position, theta=choice.theta, payload=choice.payload,
+            body_bits=choice.body_bits, target=target,
+        )
+
+    def _next_cell(self, plan: PlanMessage, position: Cell, weights: np.ndarray) -> Cell:
+        if self.policy == "predefined":
+            return self.route[min(plan.t + 1, len(self.route) - 1)]
+        if self.policy == "central":
+            code = plan.actions.get(self.sensor_id, int(SensorAction.STAY))
+            action = SensorAction(code) if code in SensorAction._value2member_map_ else None
+            if action is None:
+                log.warning("sensor %d: plan %d has unknown action %r; staying",
+                            self.sensor_id, plan.t, code)
+                action = SensorAction.STAY
+        else:
+            h = self.encoder.uncertainty().reshape(self.map_shape)
+            R = task_driven_reward(weights.reshape(self.map_shape), h)
+            p = self.params
+            (action,) = select_sensor_actions(
+                R, [position], ell=p.ell, gamma=p.gamma, tol=p.vi_tol, view=self.view
+            )
+        dr, dc = action.delta
+        nxt = (position[0] + dr, position[1] + dc)
+        return nxt if valid_sensor_position(nxt, self.map_shape, self.view) else position
+
+
+class SensorBody(Protocol):
+    """The Sensor's body: where it really is, what it sees, how it moves."""
+
+    def position(self) -> Cell: ...
+    def sense(self, position: Cell) -> np.ndarray: ...
+    def move_to(self, target: Cell) -> None: ...
+
+
+class SensorNode:
+    """:class:`SensorLogic` bound to a bus and a body; counts what it rejects."""
+
+    def __init__(self, logic: SensorLogic, bus: Bus, body: SensorBody, *, prefix: str = "") -> None:
+        self.logic = logic
+        self.bus = bus
+        self.body = body
+        self.key = sensor_key(logic.sensor_id, prefix)
+        self.plans = bus.subscribe(prefix + PLAN_KEY, capacity=64)
+        self.rejected = 0
+        self.steps: list[SensorStep] = []
+        self.done = False
+
+    def handle(self, data: bytes) -> SensorStep | None:
+        """React to one plan message: sense, encode, publish, move. Bad input is counted."""
+        try:
+            plan = PlanMessage.decode(data)
+        except MessageError as e:
+            self.rejected += 1
+            log.warning("sensor %d: rejected plan: %s", self.logic.sensor_id, e)
+            return None
+        if plan.done:
+            self.done = True
+            return None
+        if plan.t <= self.logic.last_round:
+            return None  # duplicate or stale round
+        try:
+            position = self.body.position()
+            step = self.logic.step(plan, position, self.body.sense(position))
+        except TdeError as e:
+            self.rejected += 1
+            log.warning("sensor %d: round %d failed: %s", self.logic.sensor_id, plan.t, e)
+            return None
+        self.bus.publish(self.key, step.payload)
+        self.body.move_to(step.target)
+        self.steps.append(step)
+        return step
+
+    def poll(self, timeout: float | None = None) -> list[SensorStep]:
+        """Handle every plan waiting in the inbox (waiting up to ``timeout`` for the first)."""
+        out = []
+        msg = self.plans.get(timeout)
+        while msg is not None:
+            step = self.handle(msg.payload)
+            if step is not None:
+                out.append(step)
+            msg = self.plans.get(None)
+        return out
