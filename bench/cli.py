@@ -8,6 +8,7 @@ import importlib
 # name -> module with ``add_arguments(parser)`` and ``run(args) -> int``
 BENCHMARKS: dict[str, str] = {
     "decoder": "bench.decoder",
+    "episode": "bench.episode",
 }
 
 

@@ -1,0 +1,78 @@
+"""``tde bench episode``: wall time of one Scenario-1 episode and the projected full reproduction.
+
+Measures, in one run on the default map: the median wall time of a
+Scenario-1 episode (3 Sensors, l = 10, exhaustive encoder over the 10
+templates, quantised payloads) over ``--repeats`` seeded episodes, and one
+episode of every other variant of Tables 1 and 2. The projection of the
+whole reproduction (100 episodes of each Table 1 column and each Table 2
+column, AS and FI run in both square directions) divides the summed episode
+times by the number of workers (2 by default; the pool has no other
+overhead worth counting at this scale).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+
+from common.maps import default_map
+from common.params import Params
+from sim.episode import run_episode
+from sim.experiments import SCENARIOS, episode_starts
+from sim.methods import method
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--repeats", type=int, default=3, help="Scenario-1 episodes timed (median)")
+    p.add_argument("--sims", type=int, default=100, help="episodes per column projected")
+    p.add_argument("--workers", type=int, default=2, help="workers assumed by the projection")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _timed(grid, params, variant, direction, starts) -> float:
+    t0 = time.perf_counter()
+    run_episode(grid, params.replace(ell=variant.ell),
+                method(variant.method, direction=direction or "cw"), starts)
+    return time.perf_counter() - t0
+
+
+def run(args: argparse.Namespace) -> int:
+    grid, params = default_map(), Params()
+    s1 = SCENARIOS["scenario1"]
+    l10 = next(v for v in s1.variants if v.label == "l = 10")
+    times = []
+    for i in range(args.repeats):
+        starts = episode_starts(args.seed, i, s1.n_sensors, grid, params)
+        times.append(_timed(grid, params, l10, "", starts))
+        print(f"scenario1 l=10 episode {i + 1}/{args.repeats}: {times[-1]:.2f} s", file=sys.stderr)
+    per_variant: dict[str, float] = {}
+    for scenario in SCENARIOS.values():
+        starts = episode_starts(args.seed, 0, scenario.n_sensors, grid, params)
+        for v in scenario.variants:
+            if v is l10:
+                per_variant[f"{scenario.name}/{v.label}"] = statistics.median(times)
+                continue
+            total = sum(_timed(grid, params, v, d, starts) for d in v.directions)
+            per_variant[f"{scenario.name}/{v.label}"] = total
+            print(f"{scenario.name} {v.label}: {total:.2f} s", file=sys.stderr)
+    projected = args.sims * sum(per_variant.values()) / max(1, args.workers)
+    out = {
+        "episode_s_median": statistics.median(times),
+        "episode_s_all": times,
+        "per_variant_episode_s": per_variant,
+        "projected_full_reproduction_s": projected,
+        "sims": args.sims,
+        "workers": args.workers,
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"Scenario-1 episode (3 Sensors, l = 10): median {out['episode_s_median']:.2f} s "
+              f"over {len(times)}")
+        print(f"projected Table 1 + Table 2 ({args.sims} episodes per column, "
+              f"{args.workers} workers): {projected / 60:.1f} min")
+    return 0

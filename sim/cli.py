@@ -1,0 +1,213 @@
+"""``tde sim`` (one episode) and ``tde experiment`` (the paper's tables)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+from common.errors import UserError
+from common.grid import Cell, GridMap
+from common.params import Params, load_params
+
+
+def add_map_arguments(p: argparse.ArgumentParser) -> None:
+    """Map, start/goal and parameter flags shared by every command that runs a mission."""
+    p.add_argument("--config", type=Path, help="TOML file with a [params] table")
+    p.add_argument("--map", type=Path, help="map file (.yaml ROS map_server, .map Moving AI, .npy);"
+                   " default: the built-in 64 x 64 Jacksboro terrain map")
+    p.add_argument("--map-size", type=_size, metavar="H[xW]",
+                   help="resample the map to this size by block means")
+    p.add_argument("--start", type=_cell, metavar="R,C", help="Actor start (row,col)")
+    p.add_argument("--goal", type=_cell, metavar="R,C", help="Actor goal (row,col)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one parameter, e.g. --set beta=0.5 (repeatable)")
+
+
+def resolve_mission(args: argparse.Namespace) -> tuple[GridMap, Params]:
+    """Load the map and parameters, apply overrides, check start and goal before any work."""
+    from common.maps import check_start_goal, default_map, load_map
+
+    params = load_params(args.config) if args.config else Params()
+    overrides: dict = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise UserError(f"--set expects KEY=VALUE, got {item!r}")
+        overrides[key.strip()] = _toml_value(value.strip())
+    if args.start:
+        overrides["start"] = list(args.start)
+    if args.goal:
+        overrides["goal"] = list(args.goal)
+    if overrides:
+        merged = {**{k: getattr(params, k) for k in params.__dataclass_fields__}, **overrides}
+        merged = {k: list(v) if isinstance(v, tuple) else v for k, v in merged.items()}
+        params = Params.from_mapping(merged, source="command line")
+    grid = load_map(args.map, size=args.map_size) if args.map else default_map()
+    if args.map_size and not args.map:
+        from common.maps import resample
+
+        grid = resample(grid, args.map_size)
+    check_start_goal(grid, params.start, params.goal, eps=params.eps,
+                     connectivity=params.connectivity)
+    return grid, params
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="run one in-process episode")
+    add_map_arguments(p)
+    p.add_argument("--method", default="tde",
+                   choices=["uninformed", "tde", "greedy", "tde-single", "as", "fi"])
+    p.add_argument("--l", dest="ell", type=int, help="MDP neighbourhood radius l")
+    p.add_argument("--sensors", type=int, default=3, help="number of Sensors (default 3)")
+    p.add_argument("--sensor-starts", type=_cells, metavar="R,C;R,C",
+                   help="Sensor start cells (default: drawn from --seed)")
+    p.add_argument("--direction", choices=["cw", "ccw"], default="cw",
+                   help="square direction for the predefined-path methods")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--snapshot", type=_ints, default=[], metavar="T1,T2",
+                   help="write Fig. 7-style snapshots at these rounds")
+    p.add_argument("--out", type=Path, help="folder for summary.json and figures")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(func=run_sim)
+
+    e = sub.add_parser("experiment", help="run a scenario of the paper (Tables 1 and 2)")
+    e.add_argument("scenario", choices=["scenario1", "scenario2"])
+    add_map_arguments(e)
+    e.add_argument("--sims", type=int, default=100, help="episodes (default 100)")
+    e.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--out", type=Path, default=Path("runs/experiment"))
+    e.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    e.set_defaults(func=run_experiment)
+
+
+def build_sim_args(argv: list[str]) -> argparse.Namespace:
+    """Parse ``tde sim`` flags (for callers such as ``tde demo``)."""
+    parser = argparse.ArgumentParser(prog="tde")
+    register(parser.add_subparsers(dest="command"))
+    return parser.parse_args(["sim", *argv])
+
+
+def run_sim(args: argparse.Namespace) -> int:
+    from sim.episode import run_episode
+    from sim.experiments import episode_starts
+    from sim.methods import method
+
+    grid, params = resolve_mission(args)
+    if args.ell is not None:
+        params = params.replace(ell=args.ell)
+    m = method(args.method, direction=args.direction)
+    n = 1 if args.method in ("tde-single", "as", "fi") else args.sensors
+    if n < 0 or n > 255:
+        raise UserError(f"--sensors must lie in 0..255, got {n}")
+    starts = args.sensor_starts or episode_starts(args.seed, 0, n, grid, params)
+    for s in starts:
+        from common.grid import window_fits
+
+        if not window_fits(s, (params.sensor_view,) * 2, grid.shape):
+            raise UserError(f"Sensor start {s} is too close to the map edge for a "
+                            f"{params.sensor_view}x{params.sensor_view} view")
+    res = run_episode(grid, params, m, starts, record=bool(args.snapshot or args.out))
+    base = run_episode(grid, params, method("uninformed"))
+    summary = {**res.summary(), "uninformed_cost": base.cost,
+               "cost_ratio": res.cost / base.cost if base.cost else None, "seed": args.seed,
+               "map": grid.source, "start": list(params.start), "goal": list(params.goal)}
+    if args.out:
+        write_episode_outputs(args.out, grid, res, summary, args.snapshot)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{m.name}: reached_goal={res.reached_goal} cost={res.cost:.3f} "
+              f"(uninformed {base.cost:.3f}) steps={res.steps} bits={res.bits_total}")
+    return 0
+
+
+def write_episode_outputs(out: Path, grid: GridMap, res, summary: dict,
+                          snapshots: list[int]) -> None:
+    from sim import figures
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    for t in snapshots or [res.steps // 2, res.steps]:
+        figures.snapshot(grid.values, res, t, out / f"snapshot_t{t}.png")
+    if res.estimate is not None:
+        figures.decoded_maps(grid.values, res.estimate, res.uncertainty, out / "decoded.png")
+
+
+def run_experiment(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from sim import figures
+    from sim.experiments import SCENARIOS, markdown_table, run_scenario
+
+    if args.sims < 1 or args.workers < 1:
+        raise UserError("--sims and --workers must be >= 1")
+    grid, params = resolve_mission(args)
+    scenario = SCENARIOS[args.scenario]
+    bar = tqdm(total=None, desc=args.scenario, unit="ep", file=sys.stderr,
+               disable=not sys.stderr.isatty() and bool(args.json))
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    rows, summary = run_scenario(scenario, grid, params, sims=args.sims, seed=args.seed,
+                                 workers=args.workers, progress=progress)
+    bar.close()
+    summary.update(seed=args.seed, map=grid.source)
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "episodes.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "table.md").write_text(markdown_table(summary))
+    figures.ratio_bars(summary, out / "ratios.png")
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(markdown_table(summary))
+        print(f"wrote {out}/episodes.csv, summary.json, table.md, ratios.png")
+    return 0
+
+
+def _cell(text: str) -> Cell:
+    parts = text.replace(" ", "").split(",")
+    if len(parts) != 2 or not all(p.lstrip("-").isdigit() for p in parts):
+        raise argparse.ArgumentTypeError(f"expected R,C (two integers), got {text!r}")
+    return int(parts[0]), int(parts[1])
+
+
+def _cells(text: str) -> list[Cell]:
+    return [_cell(p) for p in text.split(";") if p.strip()]
+
+
+def _ints(text: str) -> list[int]:
+    try:
+        return [int(p) for p in text.split(",") if p.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers like 8,61, got {text!r}") from None
+
+
+def _size(text: str) -> tuple[int, int]:
+    parts = text.lower().split("x")
+    try:
+        dims = [int(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected H or HxW, got {text!r}") from None
+    if len(dims) not in (1, 2) or min(dims) < 1:
+        raise argparse.ArgumentTypeError(f"expected H or HxW, got {text!r}")
+    return (dims[0], dims[-1])
+
+
+def _toml_value(text: str):
+    import tomllib
+
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text

@@ -1,0 +1,180 @@
+"""One episode in-process: the node logic of the Actor and the Sensors over an in-memory bus.
+
+Lockstep rounds ``t = 0, 1, ...`` (the same protocol as the distributed runtime):
+the Actor publishes its plan of round t (pi*_t, u^s_t); every Sensor that is
+still active (``t <= T``, so each Sensor sends ``T + 1`` payloads) senses,
+encodes, publishes and moves; the Actor takes the round's payloads, moves one
+cell along pi*_t and records its new view. The episode ends at the goal or at
+the step cap ``max_actor_steps`` (a failure, reported as such).
+
+The accumulated cost is C = sum of c_eps(p) over the cells the Actor occupied,
+the start included and duplicates counted, evaluated on the true map.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from actor.node import ActorLogic
+from actor.planner import path_cost
+from common.bus import InMemoryHub
+from common.codebook import Codebook, default_codebook
+from common.codec import PayloadFormat
+from common.grid import Cell, GridMap
+from common.messages import PLAN_KEY, PlanMessage
+from common.params import Params
+from sensor.node import SensorLogic, SensorNode
+from sim.methods import Method, square_route
+from sim.world import SimulatedSensorBody, World
+
+
+@dataclass
+class RoundRecord:
+    """What a figure needs of one round: positions and the Actor's predicted path."""
+
+    t: int
+    actor: Cell
+    path: tuple[Cell, ...]
+    sensors: dict[int, Cell]
+
+
+@dataclass
+class EpisodeResult:
+    """Outcome and metrics of one episode (bits are the codec's exact body bits)."""
+
+    method: str
+    goal: Cell
+    reached_goal: bool
+    cost: float
+    steps: int
+    actor_path: list[Cell]
+    bits_per_sensor: dict[int, int]
+    sensor_trajectories: dict[int, list[Cell]]
+    sensor_starts: dict[int, Cell]
+    thetas: dict[int, list[int]]
+    uplink_bytes: int
+    downlink_bytes: int
+    rejected: int
+    rounds: list[RoundRecord] = field(default_factory=list, repr=False)
+    estimate: np.ndarray | None = field(default=None, repr=False)
+    uncertainty: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def bits_total(self) -> int:
+        return int(sum(self.bits_per_sensor.values()))
+
+    def summary(self) -> dict:
+        return {
+            "method": self.method,
+            "reached_goal": self.reached_goal,
+            "cost": self.cost,
+            "steps": self.steps,
+            "path_length": len(self.actor_path),
+            "bits_total": self.bits_total,
+            "bits_per_sensor": {str(k): v for k, v in sorted(self.bits_per_sensor.items())},
+            "uplink_bytes": self.uplink_bytes,
+            "downlink_bytes": self.downlink_bytes,
+            "rejected": self.rejected,
+            "sensor_starts": {str(k): list(v) for k, v in sorted(self.sensor_starts.items())},
+            "actor_path": [list(c) for c in self.actor_path],
+        }
+
+
+def sensor_fleet(
+    method: Method, params: Params, codebook: Codebook, grid: GridMap,
+    starts: Sequence[Cell],
+) -> list[tuple[SensorLogic, Cell]]:
+    """Node logic for Sensors 1..n at ``starts`` (ids start at 1), as ``method`` drives them."""
+    fmt = PayloadFormat.from_params(params)
+    view = codebook.window[0]
+    fleet = []
+    for i, start in enumerate(starts, start=1):
+        route = (
+            square_route(start, params.T, grid.shape, view, method.direction)
+            if method.sensor_policy == "predefined" else ()
+        )
+        logic = SensorLogic(
+            sensor_id=i, params=params, codebook=codebook, fmt=fmt, map_shape=grid.shape,
+            policy=method.sensor_policy, route=route, thetas=method.thetas,
+        )
+        fleet.append((logic, start))
+    return fleet
+
+
+def run_episode(
+    grid: GridMap,
+    params: Params,
+    method: Method,
+    sensor_starts: Sequence[Cell] = (),
+    *,
+    codebook: Codebook | None = None,
+    record: bool = False,
+) -> EpisodeResult:
+    """Run one episode of ``method`` with Sensors at ``sensor_starts`` (empty: Uninformed)."""
+    codebook = codebook or default_codebook()
+    params = params.replace(transmit_variance=method.transmit_variance)
+    fmt = PayloadFormat.from_params(params)
+    world = World(grid, actor_view=params.actor_view, sensor_view=params.sensor_view)
+    starts = list(sensor_starts) if method.name != "uninformed" else []
+    hub = InMemoryHub()
+    actor_bus = hub.bus("actor")
+    uplink = actor_bus.subscribe("s/*", capacity=4096)
+    nodes = [
+        SensorNode(logic, hub.bus(f"sensor{logic.sensor_id}"), SimulatedSensorBody(world, start))
+        for logic, start in sensor_fleet(method, params, codebook, grid, starts)
+    ]
+    actor = ActorLogic(
+        params=params, codebook=codebook, fmt=fmt, map_shape=grid.shape,
+        selection=method.selection,
+        sensor_starts={n.logic.sensor_id: n.body.position() for n in nodes},
+    )
+    actor.observe(*world.actor_observation(params.start))
+    downlink = 0
+    rounds: list[RoundRecord] = []
+    t = 0
+    while not actor.at_goal and t < params.max_actor_steps:
+        active = [n.logic.sensor_id for n in nodes] if t <= params.T else []
+        plan = actor.plan(t, active)
+        if record:
+            rounds.append(RoundRecord(t, actor.position, plan.path,
+                                      {n.logic.sensor_id: n.body.position() for n in nodes}))
+        if active:
+            data = plan.encode()
+            actor_bus.publish(PLAN_KEY, data)
+            downlink += len(data) * len(nodes)
+            for node in nodes:
+                node.poll()
+            for msg in uplink.drain():
+                actor.receive(msg.key, msg.payload)
+            actor.close_round()
+        actor.observe(*world.actor_observation(actor.advance()))
+        t += 1
+    if nodes and t <= params.T:
+        actor_bus.publish(PLAN_KEY, PlanMessage(t=t, path=(), actions={}, done=True).encode())
+        for node in nodes:
+            node.poll()
+    for bus in [actor_bus, *(n.bus for n in nodes)]:
+        bus.close()
+    stats = actor.stats
+    return EpisodeResult(
+        method=method.name,
+        goal=params.goal,
+        reached_goal=actor.at_goal,
+        cost=path_cost(grid.values, actor.trajectory, a=params.a, eps=params.eps),
+        steps=t,
+        actor_path=list(actor.trajectory),
+        bits_per_sensor={n.logic.sensor_id: int(stats.body_bits[n.logic.sensor_id])
+                         for n in nodes},
+        sensor_trajectories={n.logic.sensor_id: list(n.body.trajectory) for n in nodes},
+        sensor_starts={n.logic.sensor_id: n.body.trajectory[0] for n in nodes},
+        thetas={n.logic.sensor_id: [s.theta for s in n.steps] for n in nodes},
+        uplink_bytes=int(sum(stats.payload_bytes.values())),
+        downlink_bytes=downlink,
+        rejected=sum(v for k, v in stats.verdicts.items() if k.value != "accepted"),
+        rounds=rounds,
+        estimate=actor.estimate() if record else None,
+        uncertainty=actor.uncertainty() if record else None,
+    )

@@ -1,0 +1,191 @@
+"""The paper's experiments: Scenario 1 (Table 1) and Scenario 2 (Table 2).
+
+Scenario 1: 3 Sensors; Greedy and task-driven exploration with l = 1, 2, 10.
+Scenario 2: 1 Sensor; single-Sensor task-driven exploration (l = 1, own action
+selection, no variance), predefined-path AS and FI (each the mean of the
+clockwise and counter-clockwise square).
+
+Episode ``i`` draws its Sensor starts from ``numpy.random.default_rng([seed, i])``,
+so every method sees the same starts and the result does not depend on the
+number of workers or the order in which episodes finish. Workers are spawned
+processes (never forked).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.grid import Cell, GridMap
+from common.params import Params
+from sim.episode import run_episode
+from sim.methods import draw_sensor_starts, method
+from sim.metrics import bit_ratios, bits_reference, cost_ratios, mean_ci95
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One column of a results table."""
+
+    label: str
+    method: str
+    ell: int = 1
+    directions: tuple[str, ...] = ("",)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    n_sensors: int
+    variants: tuple[Variant, ...]
+
+
+SCENARIOS = {
+    "scenario1": Scenario("scenario1", 3, (
+        Variant("Greedy", "greedy", 1),
+        Variant("l = 1", "tde", 1),
+        Variant("l = 2", "tde", 2),
+        Variant("l = 10", "tde", 10),
+    )),
+    "scenario2": Scenario("scenario2", 1, (
+        Variant("Task-Driven Exploration", "tde-single", 1),
+        Variant("Predefined path AS", "as", 1, ("cw", "ccw")),
+        Variant("Predefined path FI", "fi", 1, ("cw", "ccw")),
+    )),
+}
+
+
+def episode_starts(seed: int, i: int, n: int, grid: GridMap, params: Params) -> list[Cell]:
+    """Sensor starts of episode ``i`` (independent of workers and order)."""
+    rng = np.random.default_rng([seed, i])
+    return draw_sensor_starts(rng, n, grid.shape, params.sensor_view, params.start)
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(values: np.ndarray, source: str, params: Params) -> None:
+    _WORKER["grid"] = GridMap(values, source=source)
+    _WORKER["params"] = params
+
+
+def _run_task(task: tuple) -> dict:
+    variant, direction, i, starts = task
+    grid, params = _WORKER["grid"], _WORKER["params"]
+    res = run_episode(grid, params.replace(ell=variant.ell),
+                      method(variant.method, direction=direction or "cw"), starts)
+    return {
+        "method": variant.label, "direction": direction, "sim": i,
+        "reached_goal": res.reached_goal, "cost": res.cost, "steps": res.steps,
+        "path_length": len(res.actor_path), "bits": res.bits_total,
+        "bits_per_sensor": res.bits_total / max(1, len(starts)),
+        "starts": ";".join(f"{r},{c}" for r, c in starts),
+    }
+
+
+def run_scenario(
+    scenario: Scenario,
+    grid: GridMap,
+    params: Params,
+    *,
+    sims: int,
+    seed: int,
+    workers: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[list[dict], dict]:
+    """Run every variant on ``sims`` episodes; returns (per-episode rows, summary)."""
+    uninformed = run_episode(grid, params, method("uninformed"))
+    c_max = uninformed.cost
+    tasks = []
+    for i in range(sims):
+        starts = episode_starts(seed, i, scenario.n_sensors, grid, params)
+        for v in scenario.variants:
+            tasks.extend((v, d, i, starts) for d in v.directions)
+    raw = _map(tasks, grid, params, workers, progress)
+    rows = _merge_directions(raw, scenario, sims)
+    return rows, summarise(rows, scenario, c_max, uninformed.reached_goal)
+
+
+def _map(tasks, grid, params, workers, progress) -> list[dict]:
+    out: list[dict] = []
+    if workers <= 1:
+        _init_worker(grid.values, grid.source, params)
+        for k, task in enumerate(tasks):
+            out.append(_run_task(task))
+            if progress:
+                progress(k + 1, len(tasks))
+        return out
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(workers, initializer=_init_worker,
+                  initargs=(np.asarray(grid.values), grid.source, params)) as pool:
+        for k, row in enumerate(pool.imap_unordered(_run_task, tasks)):
+            out.append(row)
+            if progress:
+                progress(k + 1, len(tasks))
+    return out
+
+
+def _merge_directions(raw: list[dict], scenario: Scenario, sims: int) -> list[dict]:
+    """One row per (variant, episode); two-direction variants are averaged (AS, FI)."""
+    by_key: dict[tuple[str, int], list[dict]] = {}
+    for row in raw:
+        by_key.setdefault((row["method"], row["sim"]), []).append(row)
+    rows = []
+    for v in scenario.variants:
+        for i in range(sims):
+            parts = sorted(by_key[(v.label, i)], key=lambda r: r["direction"])
+            row = dict(parts[0])
+            row["direction"] = "+".join(p["direction"] for p in parts if p["direction"])
+            for k in ("cost", "steps", "path_length", "bits", "bits_per_sensor"):
+                row[k] = float(np.mean([p[k] for p in parts]))
+            row["reached_goal"] = all(p["reached_goal"] for p in parts)
+            rows.append(row)
+    return rows
+
+
+def summarise(rows: Sequence[dict], scenario: Scenario, c_max: float,
+              uninformed_ok: bool = True) -> dict:
+    """Per-variant r_cost, r_bits (with CI), success rate, path length, steps, bits."""
+    labels = [v.label for v in scenario.variants]
+    per = {lab: [r for r in rows if r["method"] == lab] for lab in labels}
+    bits = {lab: [r["bits"] for r in per[lab]] for lab in labels}
+    ratios = bit_ratios(bits)
+    methods = {}
+    for lab in labels:
+        rc = cost_ratios([r["cost"] for r in per[lab]], c_max)
+        for r, c, b in zip(per[lab], rc, ratios[lab], strict=True):
+            r["cost_ratio"], r["bits_ratio"] = float(c), float(b)
+        r_cost, r_cost_ci = mean_ci95(rc)
+        r_bits, r_bits_ci = mean_ci95(ratios[lab])
+        methods[lab] = {
+            "r_cost": r_cost, "r_cost_ci95": r_cost_ci,
+            "r_bits": r_bits, "r_bits_ci95": r_bits_ci,
+            "success_rate": float(np.mean([r["reached_goal"] for r in per[lab]])),
+            "path_length": float(np.mean([r["path_length"] for r in per[lab]])),
+            "steps": float(np.mean([r["steps"] for r in per[lab]])),
+            "bits_per_sensor": float(np.mean([r["bits_per_sensor"] for r in per[lab]])),
+            "cost": float(np.mean([r["cost"] for r in per[lab]])),
+        }
+    return {
+        "scenario": scenario.name, "n_sensors": scenario.n_sensors, "sims": len(per[labels[0]]),
+        "c_max": c_max, "uninformed_reached_goal": uninformed_ok,
+        "b_max_method": bits_reference(bits), "methods": methods,
+    }
+
+
+def markdown_table(summary: dict) -> str:
+    """The summary laid out like the paper's Tables 1 and 2 (mean +- 95% CI half-width)."""
+    labels = list(summary["methods"])
+    m = summary["methods"]
+    head = "| | " + " | ".join(labels) + " |"
+    sep = "|---|" + "---|" * len(labels)
+    lines = [head, sep]
+    for key, name in (("r_cost", "r_cost"), ("r_bits", "r_bits")):
+        cells = [f"{m[lab][key]:.2f} ± {m[lab][key + '_ci95']:.2f}" for lab in labels]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines.append("| success | " + " | ".join(f"{m[lab]['success_rate']:.0%}" for lab in labels)
+                 + " |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,98 @@
+"""Figures (matplotlib, PNG): Fig. 7-style snapshots, decoded and uncertainty maps, bar charts.
+
+Colours follow the paper's Fig. 7: the Actor's path so far in blue, its
+predicted path in green, the Sensors' trajectories in red (one shade each).
+Maps are drawn with row 0 at the top (the grid convention of common.grid).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from common.grid import Cell
+
+SENSOR_COLOURS = ("#d62728", "#ff7f0e", "#8c1c13", "#e377c2", "#bcbd22")
+
+
+def _xy(cells: Sequence[Cell]) -> tuple[np.ndarray, np.ndarray]:
+    a = np.asarray(cells, dtype=float).reshape(-1, 2)
+    return a[:, 1], a[:, 0]  # x = col, y = row
+
+
+def snapshot(values: np.ndarray, result, t: int, path: Path, *, title: str = "") -> Path:
+    """Fig. 7-style snapshot at round ``t``: true map, paths, Sensor trajectories."""
+    rounds = result.rounds
+    if not rounds:
+        raise ValueError("snapshot needs an episode run with record=True")
+    t = min(t, rounds[-1].t)
+    rec = next(r for r in rounds if r.t == t)
+    fig, ax = plt.subplots(figsize=(5.2, 5.2), dpi=120)
+    ax.imshow(values, cmap="Greys", vmin=0, vmax=1, origin="upper")
+    x, y = _xy(result.actor_path[: t + 1])
+    ax.plot(x, y, "-", color="#1f77b4", lw=2.2, label="Actor path so far")
+    x, y = _xy(rec.path)
+    ax.plot(x, y, "--", color="#2ca02c", lw=2.0, label="Actor predicted path")
+    for k, (sid, traj) in enumerate(sorted(result.sensor_trajectories.items())):
+        x, y = _xy(traj[: t + 1])
+        ax.plot(x, y, "-", color=SENSOR_COLOURS[k % len(SENSOR_COLOURS)], lw=1.4,
+                label=f"Sensor {sid}")
+        ax.plot(x[-1:], y[-1:], "o", color=SENSOR_COLOURS[k % len(SENSOR_COLOURS)], ms=5)
+    sx, sy = _xy([result.actor_path[0]])
+    gx, gy = _xy([result.goal])
+    ax.plot(sx, sy, "s", color="#1f77b4", ms=8, label="start")
+    ax.plot(gx, gy, "*", color="#2ca02c", ms=13, mec="k", label="goal")
+    ax.set_title(title or f"t = {t}")
+    ax.set_xlabel("column")
+    ax.set_ylabel("row")
+    ax.legend(loc="lower left", fontsize=7, framealpha=0.85)
+    return _save(fig, path)
+
+
+def decoded_maps(values: np.ndarray, estimate: np.ndarray, uncertainty: np.ndarray,
+                 path: Path) -> Path:
+    """True map, the Actor's decoded map xhat, and its uncertainty bound h (like Fig. 1c)."""
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4.2), dpi=110)
+    panels = ((values, "true map x", "Greys"), (estimate, "decoded map x̂ (Actor)", "Greys"),
+              (uncertainty, "uncertainty bound h", "magma"))
+    for ax, (img, name, cmap) in zip(axes, panels, strict=True):
+        im = ax.imshow(img, cmap=cmap, vmin=0, vmax=1, origin="upper")
+        ax.set_title(name)
+        ax.set_xlabel("column")
+        ax.set_ylabel("row")
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+    return _save(fig, path)
+
+
+def ratio_bars(summary: dict, path: Path) -> Path:
+    """Bar chart of r_cost and r_bits per method with 95% confidence intervals."""
+    labels = list(summary["methods"])
+    m = summary["methods"]
+    x = np.arange(len(labels))
+    w = 0.38
+    fig, ax = plt.subplots(figsize=(1.6 * len(labels) + 2.5, 4), dpi=120)
+    for off, key, colour in ((-w / 2, "r_cost", "#1f77b4"), (w / 2, "r_bits", "#ff7f0e")):
+        ax.bar(x + off, [m[k][key] for k in labels], w, yerr=[m[k][key + "_ci95"] for k in labels],
+               capsize=4, color=colour, label=key)
+    ax.set_xticks(x, labels)
+    ax.set_ylim(0, 1.15)
+    ax.set_ylabel("ratio")
+    ax.set_title(f"{summary['scenario']}: {summary['sims']} episodes, 95% CI")
+    ax.legend()
+    ax.grid(axis="y", alpha=0.3)
+    return _save(fig, path)
+
+
+def _save(fig, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
