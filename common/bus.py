@@ -112,8 +112,12 @@ class Bus(ABC):
     def alive(self, key_expr: str) -> set[str]:
         """Keys of the presence tokens currently alive that match ``key_expr``."""
 
-    def flush(self, timeout: float = 1.0) -> None:  # noqa: B027 - optional hook
-        """Wait until what was published has left this node (no-op in memory)."""
+    def flush(self, timeout: float = 1.0) -> bool:
+        """Wait until what was published so far has reached the subscribers.
+
+        True when that is confirmed (in memory delivery is synchronous, so always).
+        """
+        return True
 
     @abstractmethod
     def close(self) -> None:

@@ -1,0 +1,253 @@
+"""Building ``zenoh.Config`` for the Actor, the Sensors and an optional router.
+
+Layers, later ones win (STYLE.md rule 8):
+
+1. house defaults for a deterministic start, applied only where the file
+   leaves the key unset (null): multicast scouting off, scouting delay 100 ms
+   (``open()`` waits that long at most for its connections), connect retry
+   ``period_init_ms`` 100 / ``period_max_ms`` 200 (a peer started before its
+   listener reconnects in ~0.1 s instead of ~4 s), and a fresh unique ``id``;
+2. a json5 file (``deploy/actor.json5`` ...), if given;
+3. the fields of :class:`ZenohSettings` that are set (not None): mode,
+   endpoints, lease, id, link-budget knobs;
+4. raw ``extra`` key/value pairs (zenoh's own key paths, Python values).
+
+Every failure (missing or malformed file, unknown key, bad value) raises
+:class:`ZenohConfigError` naming the file or the key.
+
+Wire facts measured on zenoh 1.10.2 over TCP (see ``common/zenoh_bus.py``):
+the sequence-number resolution sets the per-batch SN varint, 4 bytes for
+``"32bit"`` (zenoh's default), 2 for ``"16bit"``, 1 for ``"8bit"``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import re
+import secrets
+import socket
+from collections.abc import Mapping
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from common.params import ConfigError
+
+MODES = ("peer", "client", "router")
+SN_RESOLUTIONS = ("8bit", "16bit", "32bit", "64bit")
+
+# Applied only where the loaded configuration leaves the key null.
+HOUSE_DEFAULTS: dict[str, Any] = {
+    "scouting/multicast/enabled": False,
+    # open() waits for the connect endpoints (and gossip-learnt peers) at most this long, ms.
+    # Zenoh's 500 ms made every other open in a 3-peer mesh take 0.5 s; 0 lets open() return
+    # before the explicit connection is up (first put lost, measured). 100 ms: connected in
+    # a few ms when the listener is up, else open() returns after 0.1 s and retries behind.
+    "scouting/delay": 100,
+    "connect/retry": {"period_init_ms": 100, "period_max_ms": 200},
+}
+
+
+class ZenohConfigError(ConfigError):
+    """A Zenoh configuration (file, key or value) is invalid; the message says which."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ZenohSettings:
+    """Typed overrides of a Zenoh configuration; ``None`` leaves a key as the file/zenoh set it.
+
+    ``connect_timeout_ms``: how long ``open()`` waits for a ``connect`` endpoint
+    (``connect/timeout_ms``); a *client* fails at once by default when its router
+    is not up yet (measured), give it e.g. 10000 to wait. Peers do not wait: they
+    retry in the background.
+    Units: ``lease_ms`` milliseconds (``transport/link/tx/lease``: the lease this
+    node announces, i.e. how long a frozen copy of *this* node stays alive for
+    the others); ``tx_batch_size`` bytes; ``tx_queue_size`` batches per
+    priority queue; ``tcp_sndbuf``/``tcp_rcvbuf`` bytes of kernel socket buffer.
+    """
+
+    mode: str | None = None
+    listen: tuple[str, ...] | None = None
+    connect: tuple[str, ...] | None = None
+    connect_timeout_ms: int | None = None
+    node_id: str | None = None
+    lease_ms: int | None = None
+    multicast_scouting: bool | None = None
+    gossip: bool | None = None
+    shared_memory: bool | None = None
+    tx_batch_size: int | None = None
+    tx_queue_size: int | None = None
+    tcp_sndbuf: int | None = None
+    tcp_rcvbuf: int | None = None
+    sn_resolution: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode is not None and self.mode not in MODES:
+            raise ZenohConfigError(f"mode: {self.mode!r} is not one of {MODES}")
+        if self.sn_resolution is not None and self.sn_resolution not in SN_RESOLUTIONS:
+            raise ZenohConfigError(
+                f"sn_resolution: {self.sn_resolution!r} is not one of {SN_RESOLUTIONS}"
+            )
+        for name in ("listen", "connect"):
+            value = getattr(self, name)
+            if value is not None and (
+                isinstance(value, str) or not all(isinstance(e, str) for e in value)
+            ):
+                raise ZenohConfigError(f"{name}: expected a tuple of endpoint strings")
+        positive = (
+            "lease_ms",
+            "connect_timeout_ms",
+            "tx_batch_size",
+            "tx_queue_size",
+            "tcp_sndbuf",
+            "tcp_rcvbuf",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, int) or value < 1):
+                raise ZenohConfigError(f"{name}: expected a positive integer, got {value!r}")
+        if self.tx_batch_size is not None and self.tx_batch_size > 65535:
+            raise ZenohConfigError(f"tx_batch_size: {self.tx_batch_size} > 65535 bytes")
+        if self.node_id is not None:
+            check_node_id(self.node_id)
+
+    def for_link_budget(
+        self, *, batch_size: int = 2048, queue_size: int = 1, sndbuf: int = 8192
+    ) -> ZenohSettings:
+        """The same settings with what a link-budget run needs: bytes really cross the link.
+
+        Shared memory off (else co-located peers bypass the socket), one small
+        batch per priority queue and a small socket send buffer, so a slow link
+        is not hidden behind seconds of buffering (PLATFORM.md).
+        """
+        return replace(
+            self,
+            shared_memory=False,
+            tx_batch_size=batch_size,
+            tx_queue_size=queue_size,
+            tcp_sndbuf=sndbuf,
+        )
+
+    def as_keys(self) -> dict[str, Any]:
+        """The zenoh key paths and Python values of the fields that are set."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if value is not None:
+                out.update(_SETTING_KEYS[f.name](value))
+        return out
+
+
+def _queue_sizes(n: int) -> dict[str, Any]:
+    prios = ("control", "real_time", "interactive_high", "interactive_low", "data_high", "data")
+    return {f"transport/link/tx/queue/size/{p}": n for p in (*prios, "data_low", "background")}
+
+
+_SETTING_KEYS = {
+    "mode": lambda v: {"mode": v},
+    "listen": lambda v: {"listen/endpoints": list(v)},
+    "connect": lambda v: {"connect/endpoints": list(v)},
+    "connect_timeout_ms": lambda v: {"connect/timeout_ms": v},
+    "node_id": lambda v: {"id": v},
+    "lease_ms": lambda v: {"transport/link/tx/lease": v},
+    "multicast_scouting": lambda v: {"scouting/multicast/enabled": v},
+    "gossip": lambda v: {"scouting/gossip/enabled": v},
+    "shared_memory": lambda v: {"transport/shared_memory/enabled": v},
+    "tx_batch_size": lambda v: {"transport/link/tx/batch_size": v},
+    "tx_queue_size": _queue_sizes,
+    "tcp_sndbuf": lambda v: {"transport/link/tcp/so_sndbuf": v},
+    "tcp_rcvbuf": lambda v: {"transport/link/tcp/so_rcvbuf": v},
+    "sn_resolution": lambda v: {"transport/link/tx/sequence_number_resolution": v},
+}
+
+
+def make_config(
+    settings: ZenohSettings | None = None,
+    *,
+    path: str | Path | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> zenoh.Config:
+    """A ``zenoh.Config``: house defaults < json5 file ``path`` < ``settings`` < ``extra``."""
+    origin = str(path) if path is not None else "zenoh config"
+    config = load_file(path) if path is not None else zenoh.Config()
+    _apply_house_defaults(config, origin)
+    if settings is not None:
+        apply(config, settings.as_keys(), origin=origin)
+    if extra:
+        apply(config, extra, origin=origin)
+    return config
+
+
+def load_file(path: str | Path) -> zenoh.Config:
+    """Read a json5 configuration file (unknown keys are errors)."""
+    p = Path(path)
+    if not p.is_file():
+        raise ZenohConfigError(f"{p}: no such zenoh config file")
+    try:
+        return zenoh.Config.from_file(str(p))
+    except zenoh.ZError as e:
+        raise ZenohConfigError(f"{p}: invalid zenoh config: {_clean(e)}") from e
+
+
+def apply(config: zenoh.Config, values: Mapping[str, Any], *, origin: str = "zenoh config") -> None:
+    """Set each zenoh key path to its (JSON-serialisable) Python value."""
+    for key, value in values.items():
+        try:
+            config.insert_json5(key, json.dumps(value))
+        except (zenoh.ZError, TypeError, ValueError) as e:
+            raise ZenohConfigError(f"{origin}: key {key!r} = {value!r}: {_clean(e)}") from e
+
+
+def get(config: zenoh.Config, key: str) -> Any:
+    """The current value under a zenoh key path, as a Python value (None when unset)."""
+    try:
+        return json.loads(config.get_json(key))
+    except zenoh.ZError as e:
+        raise ZenohConfigError(f"zenoh config: key {key!r}: {_clean(e)}") from e
+
+
+def _apply_house_defaults(config: zenoh.Config, origin: str) -> None:
+    unset = {k: v for k, v in HOUSE_DEFAULTS.items() if get(config, k) is None}
+    if get(config, "id") is None:
+        unset["id"] = unique_id()
+    apply(config, unset, origin=origin)
+
+
+def unique_id() -> str:
+    """A fresh random Zenoh id: 16 bytes as 32 lowercase hex digits, no leading zero."""
+    while True:
+        zid = secrets.token_hex(16)
+        if zid[0] != "0":
+            return zid
+
+
+def check_node_id(zid: str) -> str:
+    """``zid`` if it is a valid Zenoh id (1 to 32 hex digits, no leading zero)."""
+    if not re.fullmatch(r"[1-9a-f][0-9a-f]{0,31}", zid):
+        raise ZenohConfigError(
+            f"node_id: {zid!r} is not a Zenoh id (1-32 lowercase hex digits, no leading 0)"
+        )
+    return zid
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free on ``host`` a moment ago (bind port 0, read it, release it).
+
+    Another process may take it before you bind it; retry on ``Address already in use``.
+    """
+    with contextlib.closing(socket.socket(socket.AF_INET, socket.SOCK_STREAM)) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def tcp_endpoint(port: int, host: str = "127.0.0.1") -> str:
+    """The zenoh endpoint string ``tcp/HOST:PORT``."""
+    return f"tcp/{host}:{port}"
+
+
+def _clean(err: BaseException) -> str:
+    """Zenoh's error text without the Rust source location."""
+    return re.sub(r"\s+at /\S+\.rs:\d+\.?", "", str(err)).strip()
