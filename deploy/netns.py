@@ -1,0 +1,447 @@
+"""Emulated multi-host networks on one Linux machine: one network namespace per robot.
+
+Everything lives in namespaces this tool creates; the host's interfaces, addresses,
+qdiscs and firewall are never touched (nothing is created in the host namespace)::
+
+    <prefix>-<pid>-<tag>-hub     br0 10.A.B.254/24, and the delay relays
+      |-- v0 ===veth=== eth0 in <prefix>-<pid>-<tag>-<host0>   10.A.B.1/24
+      |-- v1 ===veth=== eth0 in <prefix>-<pid>-<tag>-<host1>   10.A.B.2/24
+
+``pid`` is the creating process (so :func:`cleanup_stale` tells crashed runs from live
+ones), ``tag`` 4 random hex digits and 10.A.B its two bytes. Interface names are per
+namespace, so parallel runs never collide. ``/etc/netns/<namespace>/hosts`` (which
+``ip netns exec`` mounts over ``/etc/hosts``) maps every host name and ``hub`` to its
+address, so processes dial ``tls/actor:7447`` as they would in compose.
+
+Link emulation per robot (:class:`LinkSpec`):
+
+* rate: ``tbf`` root qdisc on the robot's ``eth0``, i.e. what it sends (its uplink).
+  kbit = 1000 bit/s, counted on Ethernet frames (IP + TCP/UDP headers + 14 B).
+* loss: iptables ``statistic --mode random`` DROPs, each direction independently, always
+  on INPUT where they are silent (see :meth:`EmulatedNetwork._sync_filters`).
+* delay: the kernel has no netem, so a userspace TCP relay (:class:`common.tcp_relay.TcpRelay`)
+  runs in the hub namespace: ``net.relay(host, target, port)`` starts one and ``host`` dials
+  ``relay.endpoint()`` (e.g. ``tcp/10.A.B.254:40123``, or ``tls/hub:40123``) instead of
+  ``target:port``. Each chunk is held ``delay_ms`` each way, so a round trip grows by
+  ``2 * delay_ms``. TCP only; over tls/ the target's certificate needs a SAN for the name
+  dialled (``DNS:hub``).
+
+Teardown (``with`` exit, :meth:`EmulatedNetwork.down`, ``atexit``, SIGTERM/SIGHUP) stops
+the processes started in the namespaces and deletes the namespaces, which takes their
+veths, bridge, qdiscs and iptables rules with them. A SIGKILLed run leaves namespaces
+behind: :func:`cleanup_stale` (``python -m deploy.netns down``) removes those of dead
+creators. The CLI is in ``deploy/netns_cli.py``.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import json
+import os
+import re
+import secrets
+import select
+import signal
+import subprocess
+import sys
+import threading
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from common.tcp_relay import RelayCounts
+from deploy.netns_errors import NetnsError, NetnsUnavailableError
+from deploy.netns_system import (
+    _PREFIX_RE,
+    ETC_NETNS,
+    _check_name,
+    _kill_namespace,
+    _sh,
+    _terminate,
+    check_support,
+    cleanup_stale,
+    list_namespaces,
+    namespace_pids,
+    parse_namespace_name,
+    pid_alive,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+HUB = "hub"
+ROBOT_IF = "eth0"
+BRIDGE = "br0"
+LOSS_CHAIN = "TDE_LOSS"
+PARTITION_CHAIN = "TDE_PARTITION"
+MIN_BURST_BYTES = 1514  # one full Ethernet frame (MTU 1500 + 14 B header): tbf needs >= 1
+
+_HOST_RE = re.compile(r"[a-z][a-z0-9]{0,11}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinkSpec:
+    """How one robot's link misbehaves. Units: kbit/s (1000 bit/s), bytes, percent, ms.
+
+    ``rate_kbit`` None = unshaped. ``burst_bytes`` (tbf bucket) defaults to 10 ms at the
+    rate, at least two full frames. ``queue_ms`` is tbf's latency: a packet that would
+    wait longer in the queue is dropped. ``loss_pct`` per direction; ``delay_ms`` one-way,
+    applied by :meth:`EmulatedNetwork.relay` only.
+    """
+
+    rate_kbit: float | None = None
+    burst_bytes: int | None = None
+    loss_pct: float = 0.0
+    delay_ms: float = 0.0
+    queue_ms: float = 100.0
+
+    def __post_init__(self) -> None:
+        if self.rate_kbit is not None and not self.rate_kbit > 0:
+            raise NetnsError(f"LinkSpec.rate_kbit: must be > 0 kbit/s, got {self.rate_kbit!r}")
+        if self.burst_bytes is not None and self.burst_bytes < MIN_BURST_BYTES:
+            raise NetnsError(
+                f"LinkSpec.burst_bytes: {self.burst_bytes} < {MIN_BURST_BYTES} (one full frame)"
+            )
+        if not 0.0 <= self.loss_pct <= 100.0:
+            raise NetnsError(f"LinkSpec.loss_pct: must be in [0, 100], got {self.loss_pct!r}")
+        if not self.delay_ms >= 0.0:
+            raise NetnsError(f"LinkSpec.delay_ms: must be >= 0 ms, got {self.delay_ms!r}")
+        if not self.queue_ms > 0.0:
+            raise NetnsError(f"LinkSpec.queue_ms: must be > 0 ms, got {self.queue_ms!r}")
+
+    @property
+    def burst(self) -> int:
+        """The tbf bucket in bytes."""
+        if self.burst_bytes is not None:
+            return self.burst_bytes
+        ten_ms = int((self.rate_kbit or 0.0) * 1000 / 8 * 0.010)
+        return max(2 * MIN_BURST_BYTES, ten_ms)
+
+
+def parse_link_spec(text: str) -> LinkSpec:
+    """``"rate_kbit=64,loss_pct=5,delay_ms=20"`` -> LinkSpec (CLI syntax)."""
+    known = {f.name: f for f in fields(LinkSpec)}
+    values: dict[str, Any] = {}
+    for item in filter(None, text.split(",")):
+        key, sep, raw = item.partition("=")
+        if not sep or key.strip() not in known:
+            raise NetnsError(f"link spec {text!r}: {item!r} is not one of {sorted(known)}=VALUE")
+        try:
+            values[key.strip()] = int(raw) if key.strip() == "burst_bytes" else float(raw)
+        except ValueError as e:
+            raise NetnsError(f"link spec {text!r}: {key}: {raw!r} is not a number") from e
+    return LinkSpec(**values)
+
+
+# ------------------------------------------------------------ signal handling
+_LIVE: set[EmulatedNetwork] = set()
+_SAVED_HANDLERS: dict[int, Any] = {}
+_LIVE_LOCK = threading.Lock()
+
+
+def _exit_on_signal(signum: int, _frame: object) -> None:
+    """SIGTERM/SIGHUP become SystemExit, so ``with`` blocks and atexit tear down."""
+    raise SystemExit(128 + signum)
+
+
+def _track(net: EmulatedNetwork, live: bool) -> None:
+    with _LIVE_LOCK:
+        (_LIVE.add if live else _LIVE.discard)(net)
+        if threading.current_thread() is not threading.main_thread():
+            return
+        if live and not _SAVED_HANDLERS:
+            for sig in (signal.SIGTERM, signal.SIGHUP):
+                if signal.getsignal(sig) == signal.SIG_DFL:
+                    _SAVED_HANDLERS[sig] = signal.signal(sig, _exit_on_signal)
+        elif not _LIVE:
+            for sig, old in _SAVED_HANDLERS.items():
+                signal.signal(sig, old)
+            _SAVED_HANDLERS.clear()
+
+
+# ------------------------------------------------------------------ network
+class DelayRelay:
+    """A delay relay process in the hub namespace; dial :meth:`endpoint` instead of the target."""
+
+    def __init__(self, proc: subprocess.Popen, address: str, port: int, delay_ms: float) -> None:
+        self.proc, self.address, self.port, self.delay_ms = proc, address, port, delay_ms
+        self.counts: RelayCounts | None = None
+
+    def endpoint(self, proto: str = "tcp") -> str:
+        """The Zenoh endpoint to dial, e.g. ``tcp/10.A.B.254:40123``."""
+        return f"{proto}/{self.address}:{self.port}"
+
+    def stop(self) -> RelayCounts | None:
+        """Stop the relay; return the bytes it moved each way (None if it died)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            out, _ = self.proc.communicate(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        with contextlib.suppress(ValueError, IndexError, TypeError):
+            self.counts = RelayCounts(**json.loads(out.strip().splitlines()[-1]))
+        return self.counts
+
+
+class EmulatedNetwork:
+    """Robots on private namespaces joined by a bridge; see the module docstring.
+
+    Use as a context manager (or :meth:`up` / :meth:`down`). Raises
+    :class:`NetnsUnavailableError` without root, namespaces or the needed tools.
+    """
+
+    def __init__(
+        self,
+        name_prefix: str = "tde",
+        hosts: Sequence[str] = ("a", "b"),
+        links: Mapping[str, LinkSpec] | None = None,
+    ) -> None:
+        self.prefix = _check_name(name_prefix, _PREFIX_RE, "name_prefix")
+        self.hosts = tuple(_check_name(h, _HOST_RE, "host") for h in hosts)
+        if not self.hosts or len(set(self.hosts)) != len(self.hosts) or HUB in self.hosts:
+            raise NetnsError(f"hosts: {list(hosts)} must be 1-200 distinct names, not {HUB!r}")
+        if len(self.hosts) > 200:
+            raise NetnsError(f"hosts: {len(self.hosts)} > 200")
+        self.links = dict(links or {})
+        if unknown := sorted(set(self.links) - set(self.hosts)):
+            raise NetnsError(f"links: {unknown} are not hosts {list(self.hosts)}")
+        tag = secrets.randbelow(1 << 16)
+        self.tag = f"{tag:04x}"
+        self.subnet = f"10.{tag >> 8}.{tag & 0xFF}"
+        base = f"{self.prefix}-{os.getpid()}-{self.tag}"
+        self.hub = f"{base}-{HUB}"
+        self._ns = {h: f"{base}-{h}" for h in self.hosts}
+        self._created: list[str] = []
+        self._filtered: set[str] = set()
+        self._partitioned: set[str] = set()
+        self._procs: list[subprocess.Popen] = []
+        self._relays: list[DelayRelay] = []
+        self._lock = threading.Lock()
+        self._up = False
+        self._owner = os.getpid()  # a forked child must not tear down its parent's network
+
+    # ------------------------------------------------------------ lifecycle
+    def __enter__(self) -> EmulatedNetwork:
+        return self.up()
+
+    def __exit__(self, *exc: object) -> None:
+        self.down()
+
+    def up(self) -> EmulatedNetwork:
+        """Create the namespaces, bridge, veths, addresses and link shaping."""
+        check_support(iptables=any(s.loss_pct > 0 for s in self.links.values()))
+        with self._lock:
+            if self._up:
+                return self
+            self._up = True
+        atexit.register(self.down)
+        _track(self, True)
+        try:
+            self._build()
+        except BaseException:
+            self.down()
+            raise
+        return self
+
+    def down(self) -> None:
+        """Stop relays and processes, delete every namespace made. Idempotent."""
+        with self._lock:
+            if not self._up or os.getpid() != self._owner:
+                return
+            self._up = False
+        for relay in self._relays:
+            with contextlib.suppress(OSError):
+                relay.stop()
+        for proc in self._procs:
+            with contextlib.suppress(OSError):
+                _terminate(proc)
+        for name in reversed(self._created):
+            _kill_namespace(name)
+        self._created.clear()
+        atexit.unregister(self.down)
+        _track(self, False)
+
+    def _build(self) -> None:
+        hub = self.hub
+        self._add_namespace(hub)
+        self._ip(hub, "link", "add", BRIDGE, "type", "bridge")
+        self._ip(hub, "addr", "add", f"{self.hub_address}/24", "dev", BRIDGE)
+        self._ip(hub, "link", "set", BRIDGE, "up")
+        for i, host in enumerate(self.hosts):
+            ns = self._ns[host]
+            self._add_namespace(ns)
+            self._ip(hub, "link", "add", f"v{i}", "type", "veth", "peer", "name", ROBOT_IF,
+                     "netns", ns)
+            self._ip(hub, "link", "set", f"v{i}", "master", BRIDGE, "up")
+            self._ip(ns, "addr", "add", f"{self.address(host)}/24", "dev", ROBOT_IF)
+            self._ip(ns, "link", "set", ROBOT_IF, "up")
+            self._shape(host, self.links.get(host, LinkSpec()))
+        self._write_hosts()
+        if any(spec.loss_pct > 0 for spec in self.links.values()):
+            self._sync_filters()
+
+    def _add_namespace(self, name: str) -> None:
+        _sh(["ip", "netns", "add", name])
+        self._created.append(name)
+        self._ip(name, "link", "set", "lo", "up")
+        # No IPv6: its neighbour discovery and MLD chatter would cross the shaped links.
+        _sh(["ip", "netns", "exec", name, "sh", "-c", "for k in all default; do "
+             "echo 1 > /proc/sys/net/ipv6/conf/$k/disable_ipv6; done"], check=False)
+
+    def _write_hosts(self) -> None:
+        """Names for every namespace: ``ip netns exec`` mounts this file over /etc/hosts."""
+        names = [("127.0.0.1", "localhost"), (self.hub_address, HUB)]
+        names += [(self.address(h), h) for h in self.hosts]
+        text = "".join(f"{addr} {name}\n" for addr, name in names)
+        for ns in self._created:
+            for attempt in range(3):  # another run may remove an empty /etc/netns meanwhile
+                try:
+                    (ETC_NETNS / ns).mkdir(parents=True, exist_ok=True)
+                    (ETC_NETNS / ns / "hosts").write_text(text)
+                    break
+                except FileNotFoundError:
+                    if attempt == 2:
+                        raise
+
+    # ------------------------------------------------------------- queries
+    def namespace(self, host: str) -> str:
+        """The namespace name of ``host`` (``ip netns exec <it> ...``)."""
+        try:
+            return self._ns[host]
+        except KeyError:
+            raise NetnsError(f"host {host!r} is not one of {list(self.hosts)}") from None
+
+    def address(self, host: str) -> str:
+        """The IPv4 address of ``host`` (on its ``eth0``, reachable from every other host)."""
+        self.namespace(host)
+        return f"{self.subnet}.{self.hosts.index(host) + 1}"
+
+    @property
+    def hub_address(self) -> str:
+        """The bridge's address in the hub namespace, where the delay relays listen."""
+        return f"{self.subnet}.254"
+
+    # ------------------------------------------------------------ processes
+    def run(self, host: str, argv: Sequence[str], **popen_kwargs: Any) -> subprocess.Popen:
+        """Start ``argv`` inside ``host``'s namespace; it is stopped on teardown."""
+        return self._run_in(self.namespace(host), argv, **popen_kwargs)
+
+    def call(self, host: str, argv: Sequence[str], *, timeout: float = 30.0, check: bool = True):
+        """Run ``argv`` in ``host``'s namespace to completion; a CompletedProcess (text)."""
+        return _sh(["ip", "netns", "exec", self.namespace(host), *argv], timeout=timeout,
+                   check=check)
+
+    def _run_in(self, ns: str, argv: Sequence[str], **popen_kwargs: Any) -> subprocess.Popen:
+        if not self._up:
+            raise NetnsError("the emulated network is not up")
+        proc = subprocess.Popen(["ip", "netns", "exec", ns, *argv], **popen_kwargs)
+        self._procs.append(proc)
+        return proc
+
+    def relay(
+        self, host: str, target_host: str, target_port: int, *, delay_ms: float | None = None
+    ) -> DelayRelay:
+        """A TCP relay in the hub for ``host``'s connections to ``target_host:target_port``.
+
+        The one-way delay is ``delay_ms`` or ``host``'s ``LinkSpec.delay_ms``.
+        """
+        self.namespace(host)
+        delay = self.links.get(host, LinkSpec()).delay_ms if delay_ms is None else delay_ms
+        target = f"{self.address(target_host)}:{int(target_port)}"
+        argv = [sys.executable, "-m", "deploy.netns", "relay", "--listen",
+                f"{self.hub_address}:0", "--target", target, "--delay-ms", str(delay)]
+        proc = self._run_in(self.hub, argv, cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+        ready, _, _ = select.select([proc.stdout], [], [], 10.0)
+        line = proc.stdout.readline() if ready else ""
+        if not line.startswith("ready "):
+            _terminate(proc)
+            raise NetnsError(f"relay to {target} did not start: {line!r} {proc.stderr.read()!r}")
+        relay = DelayRelay(proc, self.hub_address, int(line.split()[1]), delay)
+        self._relays.append(relay)
+        return relay
+
+    # --------------------------------------------------------- link control
+    def set_link(self, host: str, spec: LinkSpec) -> None:
+        """Apply ``spec``'s rate and loss to ``host``'s link now (replacing the old ones)."""
+        old = self.links.get(host, LinkSpec())
+        self._shape(host, spec)
+        self.links[host] = spec
+        if spec.loss_pct != old.loss_pct:
+            self._sync_filters()
+
+    def _shape(self, host: str, spec: LinkSpec) -> None:
+        ns = self.namespace(host)
+        if spec.rate_kbit is None:
+            _sh(["tc", "-n", ns, "qdisc", "del", "dev", ROBOT_IF, "root"], check=False)
+        else:
+            _sh(["tc", "-n", ns, "qdisc", "replace", "dev", ROBOT_IF, "root", "tbf",
+                 "rate", f"{round(spec.rate_kbit * 1000)}bit", "burst", str(spec.burst),
+                 "latency", f"{spec.queue_ms}ms"])
+
+    def partition(self, host: str) -> None:
+        """Cut ``host`` off: everything it sends or is sent is silently dropped on arrival."""
+        self.namespace(host)
+        self._partitioned.add(host)
+        self._sync_filters()
+
+    def heal(self, host: str) -> None:
+        """Undo :meth:`partition` (loss and rate stay as set)."""
+        self.namespace(host)
+        self._partitioned.discard(host)
+        self._sync_filters()
+
+    def _sync_filters(self) -> None:
+        """Rewrite the loss and partition chains of every namespace (one iptables-restore each).
+
+        Drops happen only on INPUT, where they are silent: a DROP on OUTPUT would fail the
+        robot's own UDP ``sendto`` with EPERM. So ``host``'s uplink loss (and partition) is
+        applied where its packets arrive, matching ``-s <its address>`` in every other
+        namespace and the hub, and its downlink loss on its own ``eth0`` input.
+        """
+        check_support(iptables=True)
+        targets = [(self.hub, BRIDGE, None)] + [(self._ns[h], ROBOT_IF, h) for h in self.hosts]
+        for ns, iface, own in targets:
+            lines = ["*filter", f":{PARTITION_CHAIN} - [0:0]", f":{LOSS_CHAIN} - [0:0]"]
+            if ns not in self._filtered:
+                lines += [f"-A INPUT -i {iface} -j {c}" for c in (PARTITION_CHAIN, LOSS_CHAIN)]
+            for h in self.hosts:
+                src = "" if h == own else f"-s {self.address(h)}/32 "
+                if h in self._partitioned:
+                    lines.append(f"-A {PARTITION_CHAIN} {src}-j DROP")
+                loss = self.links.get(h, LinkSpec()).loss_pct
+                if loss > 0:
+                    lines.append(f"-A {LOSS_CHAIN} {src}-m statistic --mode random "
+                                 f"--probability {loss / 100:.6f} -j DROP")
+            _sh(["ip", "netns", "exec", ns, "iptables-restore", "-w", "5", "--noflush"],
+                stdin="\n".join([*lines, "COMMIT", ""]))
+            self._filtered.add(ns)
+
+    def _ip(self, ns: str, *args: str) -> None:
+        _sh(["ip", "-n", ns, *args])
+
+
+if __name__ == "__main__":  # python -m deploy.netns ...: the CLI lives in deploy/netns_cli.py
+    from deploy.netns_cli import main
+
+    sys.exit(main())
+
+
+__all__ = [
+    "ETC_NETNS",
+    "DelayRelay",
+    "EmulatedNetwork",
+    "LinkSpec",
+    "NetnsError",
+    "NetnsUnavailableError",
+    "check_support",
+    "cleanup_stale",
+    "list_namespaces",
+    "namespace_pids",
+    "parse_link_spec",
+    "parse_namespace_name",
+    "pid_alive",
+]
