@@ -85,6 +85,8 @@ class ActorLogic:
         self.position: Cell = params.start
         self.trajectory: list[Cell] = [params.start]
         self.sensor_positions: dict[int, Cell] = dict(sensor_starts or {})
+        # the mission's Sensors (None: accept any id, e.g. when Sensors join unannounced)
+        self.known: set[int] | None = set(sensor_starts) if sensor_starts is not None else None
         self.actions: dict[int, int] = {}
         self.round = 0
         self.path: tuple[Cell, ...] = ()
@@ -149,6 +151,8 @@ class ActorLogic:
             return Verdict.MALFORMED
         if sender is None or msg.sensor_id != sender:
             return Verdict.FORGED
+        if self.known is not None and sender not in self.known:
+            return Verdict.FORGED  # a Sensor id that is not part of the mission
         if (msg.sensor_id, msg.t) in self.seen:
             return Verdict.DUPLICATE
         if msg.t != self.round:

@@ -9,6 +9,7 @@ import importlib
 BENCHMARKS: dict[str, str] = {
     "decoder": "bench.decoder",
     "episode": "bench.episode",
+    "round": "bench.round",
 }
 
 

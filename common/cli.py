@@ -20,6 +20,7 @@ _COMMANDS: list[str] = [
     "sim.vehicle.cli",
     "bench.cli",
     "common.demo",
+    "common.runtime_cli",
 ]
 
 

@@ -1,9 +1,11 @@
 """``tde demo``: the project's main job (see README).
 
-Runs one task-driven exploration episode on the built-in default map (3
-Sensors, l = 10, seed 0) beside the Uninformed baseline, prints the summary
-and writes the figures (Fig. 7-style snapshots, decoded and uncertainty maps)
-to ``--out`` (default ``runs/demo``).
+Launches the whole mission on this machine as separate processes: the Actor
+and 3 Sensors as Zenoh peers on loopback (free ports chosen at run time), on
+the built-in default map, task-driven exploration with l = 10 and seed 0. It
+prints the same summary as ``tde sim`` and writes the run's figures
+(Fig. 7-style snapshots, the decoded and uncertainty maps) and logs to
+``--out`` (default ``runs/demo``).
 """
 
 from __future__ import annotations
@@ -13,31 +15,22 @@ from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="run the main job on the built-in default map")
+    p = sub.add_parser("demo", help="the main job: a distributed mission on the default map")
     p.add_argument("--out", type=Path, default=Path("runs/demo"))
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--vehicles", action="store_true",
+                   help="also fly one MAVLink vehicle per Sensor (lockstep)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.cli import build_sim_args, run_sim
+    from sim.launch import add_arguments
+    from sim.launch import run as launch
 
-    ns = build_sim_args(
-        [
-            "--method",
-            "tde",
-            "--l",
-            "10",
-            "--sensors",
-            "3",
-            "--seed",
-            str(args.seed),
-            "--snapshot",
-            "8,30,61",
-            "--out",
-            str(args.out),
-        ]
-    )
-    rc = run_sim(ns)
-    print(f"figures and summary.json in {args.out}/")
-    return rc
+    parser = argparse.ArgumentParser(prog="tde launch")
+    add_arguments(parser)
+    argv = ["--sensors", "3", "--l", "10", "--seed", str(args.seed), "--out", str(args.out),
+            "--snapshot", "8,30,61"]
+    if args.vehicles:
+        argv.append("--vehicles")
+    return int(launch(parser.parse_args(argv)) or 0)

@@ -124,8 +124,15 @@ class SensorLogic:
         return nxt if valid_sensor_position(nxt, self.map_shape, self.view) else position
 
 
+class BodyError(TdeError, ValueError):
+    """The body cannot sense or move as asked (e.g. its view does not fit where it is)."""
+
+
 class SensorBody(Protocol):
-    """The Sensor's body: where it really is, what it sees, how it moves."""
+    """The Sensor's body: where it really is, what it sees, how it moves.
+
+    Failures are :class:`BodyError` (a TdeError): the node counts them and goes on.
+    """
 
     def position(self) -> Cell: ...
     def sense(self, position: Cell) -> np.ndarray: ...

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from common.grid import Cell, GridMap, window_fits, window_indices
+from sensor.node import BodyError
 
 
 class World:
@@ -30,7 +31,7 @@ class World:
         """The Sensor's full view at ``cell``, window-local row-major."""
         size = (self.sensor_view, self.sensor_view)
         if not window_fits(cell, size, self.grid.shape):
-            raise ValueError(f"Sensor view at {cell} does not fit on the map")
+            raise BodyError(f"Sensor view at {cell} does not fit on the map")
         return self.grid.flat[window_indices(cell, size, self.grid.shape)]
 
 
@@ -51,6 +52,6 @@ class SimulatedSensorBody:
     def move_to(self, target: Cell) -> None:
         dr, dc = target[0] - self.cell[0], target[1] - self.cell[1]
         if abs(dr) + abs(dc) > 1:
-            raise ValueError(f"Sensor asked to jump from {self.cell} to {target}")
+            raise BodyError(f"Sensor asked to jump from {self.cell} to {target}")
         self.cell = target
         self.trajectory.append(target)

@@ -1,0 +1,405 @@
+"""The Actor process loop: lockstep rounds over a bus, mirroring :func:`sim.episode.run_episode`.
+
+``run_actor`` is transport-free (Zenoh in ``tde actor``, the in-memory hub in
+tests). Protocol, round ``t`` (the simulator's loop, plus membership and a deadline):
+
+1. before round 0, wait up to ``join_timeout_s`` for the presence token
+   ``l/s/<id>`` of every configured Sensor (and declare the Actor's ``l/a``);
+2. ``active`` = configured Sensors whose token is alive, while ``t <= T``
+   (a Sensor that (re)joins is taken in at the next round; one that dies is
+   dropped without stalling the round);
+3. ``plan = logic.plan(t, active)``; if anyone is active, publish it on ``p``
+   and wait until every active Sensor's payload of round ``t`` was accepted,
+   every missing one is dead, or ``round_deadline_s`` passed; each uplink
+   message goes to ``logic.receive`` (late ones are STALE next round,
+   malformed ones are counted and logged with the sender's key, never
+   raised); then ``logic.close_round()``;
+4. ``advance`` and ``observe`` (the Actor's body is simulated on the mission
+   map, :class:`sim.world.World`), until the goal or ``max_actor_steps``;
+5. publish the done plan, flush, and wait (bounded by the round deadline) for every
+   Sensor's token to go: a Sensor flushes before it closes, so its last payload is in.
+
+Downlink bytes count one copy of each plan per active Sensor (as the
+simulator does); Zenoh-level bytes add the framing given by ``framing``.
+"""
+
+from __future__ import annotations
+
+import logging
+import statistics
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from actor.node import ActorLogic, Verdict
+from actor.planner import path_cost
+from common.bus import Bus, Message
+from common.codebook import default_codebook
+from common.codec import PayloadFormat
+from common.grid import Cell
+from common.messages import (
+    PLAN_KEY,
+    PRESENCE_PREFIX,
+    SENSOR_KEY_PREFIX,
+    PlanMessage,
+    sensor_id_from_key,
+)
+from common.mission import Mission
+from sim.episode import EpisodeResult, RoundRecord
+from sim.world import World
+
+log = logging.getLogger("tde.actor")
+
+ACTOR_PRESENCE_KEY = f"{PRESENCE_PREFIX}/a"
+SENSOR_PRESENCE_EXPR = f"{PRESENCE_PREFIX}/{SENSOR_KEY_PREFIX}/*"
+
+Framing = Callable[[str, int], int]
+
+
+@dataclass
+class RoundTiming:
+    """Wall times of one communicating round (seconds; arrivals after the plan's publication)."""
+
+    t: int
+    active: list[int]
+    plan_s: float
+    wait_s: float
+    published_at: float = 0.0  # time.monotonic() (system-wide on Linux)
+    arrivals: dict[int, float] = field(default_factory=dict)
+    deadline_hit: bool = False
+
+
+@dataclass
+class ActorRun:
+    """Everything a run produced: the episode result, the summary, the per-round timings."""
+
+    result: EpisodeResult
+    summary: dict[str, Any]
+    timing: list[RoundTiming]
+
+
+@dataclass
+class _Uplink:
+    """Counters of everything that came in on ``s/*`` (any verdict)."""
+
+    received_bits: Counter = field(default_factory=Counter)
+    framing_bytes: int = 0
+    messages: int = 0
+    payload_bytes: int = 0
+    unknown_sender: int = 0
+    receive_errors: int = 0
+    late_after_end: int = 0
+    round_bits: dict[int, dict[int, int]] = field(default_factory=dict)
+
+
+class ActorRuntime:
+    """One mission as the Actor (use :func:`run_actor`)."""
+
+    def __init__(self, mission: Mission, bus: Bus, *, stop: threading.Event | None = None,
+                 progress: Callable[[dict[str, Any]], None] | None = None,
+                 framing: Framing | None = None, poll_s: float = 0.02) -> None:
+        from sim.methods import method
+
+        self.mission = mission
+        self.bus = bus
+        self.stop = stop or threading.Event()
+        self.progress = progress
+        self.framing = framing
+        self.poll_s = poll_s
+        self.method = method(mission.method, direction=mission.direction)
+        self.params = mission.run_params()
+        self.grid = mission.grid
+        self.world = World(self.grid, actor_view=self.params.actor_view,
+                           sensor_view=self.params.sensor_view)
+        self.ids = mission.sensor_ids
+        self.starts = mission.sensor_starts()
+        self.logic = ActorLogic(
+            params=self.params, codebook=default_codebook(),
+            fmt=PayloadFormat.from_params(self.params), map_shape=self.grid.shape,
+            selection=self.method.selection, sensor_starts=dict(self.starts),
+        )
+        self.uplink = bus.subscribe(f"{SENSOR_KEY_PREFIX}/*", capacity=mission.inbox_capacity)
+        self.up = _Uplink()
+        self.timing: list[RoundTiming] = []
+        self.membership: list[dict[str, Any]] = []
+        self.missing_at_start: list[int] = []
+        self.trajectories: dict[int, list[Cell]] = {s: [] for s in self.ids}
+        self.thetas: dict[int, list[int]] = {s: [] for s in self.ids}
+        self.downlink = [0, 0, 0]  # payload bytes, framing bytes, messages
+
+    # -- membership ---------------------------------------------------------
+    def alive_ids(self) -> set[int]:
+        out = set()
+        for key in self.bus.alive(SENSOR_PRESENCE_EXPR):
+            tail = key.rsplit("/", 1)[-1]
+            if tail.isdigit() and int(tail) in self.starts:
+                out.add(int(tail))
+        return out
+
+    def wait_join(self) -> None:
+        """Wait (bounded) for every configured Sensor's token; go on without the missing ones."""
+        deadline = time.monotonic() + self.mission.join_timeout_s
+        want = set(self.ids)
+        while not self.stop.is_set() and time.monotonic() < deadline:
+            if want <= self.alive_ids():
+                break
+            time.sleep(0.01)
+        self.missing_at_start = sorted(want - self.alive_ids())
+        if self.missing_at_start:
+            log.warning("actor: starting without Sensors %s (not alive after %.1f s)",
+                        self.missing_at_start, self.mission.join_timeout_s)
+
+    def _track(self, t: int, before: set[int], now: set[int]) -> None:
+        for sid in sorted(now - before):
+            self.membership.append({"t": t, "sensor": sid, "event": "joined"})
+            log.info("actor: Sensor %d joined, taken in at round %d", sid, t)
+        for sid in sorted(before - now):
+            self.membership.append({"t": t, "sensor": sid, "event": "left"})
+            log.warning("actor: Sensor %d left before round %d", sid, t)
+
+    # -- uplink ---------------------------------------------------------------
+    def take(self, msg: Message) -> tuple[int | None, Verdict | None]:
+        """Judge one uplink message; nothing in it can raise out of here."""
+        up = self.up
+        sid = self._count(msg)
+        if sid is None:
+            up.unknown_sender += 1
+            if up.unknown_sender <= 10 or up.unknown_sender % 1000 == 0:  # a flood stays quiet
+                log.warning("actor: payload on %r from no configured Sensor (%d bytes; %d so "
+                            "far)", msg.key, len(msg.payload), up.unknown_sender)
+            return None, None
+        try:
+            verdict = self.logic.receive(msg.key, msg.payload)
+        except Exception as e:  # untrusted bytes must never stop the Actor
+            up.receive_errors += 1
+            log.warning("actor: payload on %r could not be handled: %s", msg.key, e)
+            return sid, None
+        if verdict is Verdict.ACCEPTED:
+            per = up.round_bits.setdefault(self.logic.round, {})
+            per[sid] = per.get(sid, 0) + 8 * len(msg.payload)
+        return sid, verdict
+
+    def _count(self, msg: Message) -> int | None:
+        """Count one uplink message's bytes; the configured Sensor it came from, if any."""
+        up = self.up
+        up.messages += 1
+        up.payload_bytes += len(msg.payload)
+        if self.framing is not None:
+            up.framing_bytes += self.framing(msg.key, len(msg.payload))
+        sid = sensor_id_from_key(msg.key)
+        if sid is None or sid not in self.starts:
+            return None
+        up.received_bits[sid] += 8 * len(msg.payload)
+        return sid
+
+    def wait_round(self, timing: RoundTiming, published: float) -> None:
+        pending = set(timing.active)
+        deadline = published + self.mission.round_deadline_s
+        while pending and not self.stop.is_set():
+            now = time.monotonic()
+            if now >= deadline:
+                timing.deadline_hit = True
+                log.warning("actor: round %d deadline passed without Sensors %s",
+                            timing.t, sorted(pending))
+                break
+            msg = self.uplink.get(timeout=min(self.poll_s, deadline - now))
+            if msg is not None:
+                arrived = time.monotonic() - published
+                sid, verdict = self.take(msg)
+                if verdict is Verdict.ACCEPTED and sid in pending:
+                    pending.discard(sid)
+                    timing.arrivals[sid] = arrived
+            pending &= self.alive_ids()
+        timing.wait_s = time.monotonic() - published
+
+    # -- rounds -----------------------------------------------------------------
+    def run(self) -> tuple[int, list[RoundRecord], float]:
+        """The round loop; returns (steps, round records, communication wall time)."""
+        logic, p = self.logic, self.params
+        if self.ids:
+            self.wait_join()
+        logic.observe(*self.world.actor_observation(p.start))
+        rounds: list[RoundRecord] = []
+        alive_before: set[int] = set(self.ids) - set(self.missing_at_start)
+        comm_start = comm_end = None
+        t = 0
+        while not logic.at_goal and t < p.max_actor_steps and not self.stop.is_set():
+            alive = self.alive_ids() if t <= p.T else set()
+            if t <= p.T:
+                self._track(t, alive_before, alive)
+                alive_before = alive
+            active = [s for s in self.ids if s in alive]
+            rounds.append(RoundRecord(t, logic.position, (), dict(logic.sensor_positions)))
+            t0 = time.perf_counter()
+            plan = logic.plan(t, active)
+            rounds[-1].path = plan.path
+            if active:
+                timing = RoundTiming(t=t, active=active, plan_s=time.perf_counter() - t0,
+                                     wait_s=0.0)
+                published = self._publish(plan, len(active))
+                timing.published_at = published
+                comm_start = comm_start or published
+                self.wait_round(timing, published)
+                self._close_round(t)
+                comm_end = time.monotonic()
+                self.timing.append(timing)
+            logic.observe(*self.world.actor_observation(logic.advance()))
+            self._report(t, active)
+            t += 1
+        if self.ids:
+            self.end_mission(t)
+        self._drain_late()
+        span = (comm_end - comm_start) if comm_start and comm_end else 0.0
+        return t, rounds, span
+
+    def end_mission(self, t: int) -> None:
+        """Publish the done plan; wait (bounded) until every Sensor acknowledged by leaving.
+
+        A Sensor flushes before it closes, so once its token is gone every payload it
+        sent (the one it was still computing when the mission ended included) is here.
+        """
+        self.bus.publish(PLAN_KEY, PlanMessage(t=t, path=(), actions={}, done=True).encode())
+        if self.bus.flush(2.0) is False:
+            log.warning("actor: not every peer acknowledged the done plan")
+        deadline = time.monotonic() + self.mission.round_deadline_s
+        while self.alive_ids() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        if self.alive_ids():
+            log.warning("actor: Sensors %s still present after the done plan",
+                        sorted(self.alive_ids()))
+
+    def _publish(self, plan: PlanMessage, receivers: int) -> float:
+        data = plan.encode()
+        published = time.monotonic()
+        self.bus.publish(PLAN_KEY, data)
+        self.downlink[0] += len(data) * receivers
+        self.downlink[2] += receivers
+        if self.framing is not None:
+            self.downlink[1] += self.framing(PLAN_KEY, len(data)) * receivers
+        return published
+
+    def _close_round(self, t: int) -> None:
+        for sid, (msg, _ab) in sorted(self.logic.pending.items()):
+            self.thetas[sid].append(int(msg.theta))
+            self.trajectories[sid].append(tuple(msg.position))
+        self.logic.close_round()
+
+    def _drain_late(self) -> None:
+        """Count what arrived after the last round (the flush made sure it is all here)."""
+        for msg in self.uplink.drain():
+            self.up.late_after_end += 1
+            self._count(msg)
+
+    def _report(self, t: int, active: list[int]) -> None:
+        if self.progress is None:
+            return
+        accepted = len(self.timing[-1].arrivals) if active and self.timing else 0
+        self.progress({"t": t, "active": len(active), "accepted": accepted,
+                       "actor": list(self.logic.position), "at_goal": self.logic.at_goal})
+
+    # -- results ------------------------------------------------------------------
+    def result(self, steps: int, rounds: list[RoundRecord], record: bool) -> EpisodeResult:
+        logic, p = self.logic, self.params
+        stats = logic.stats
+        return EpisodeResult(
+            method=self.method.name, goal=p.goal, reached_goal=logic.at_goal,
+            cost=path_cost(self.grid.values, logic.trajectory, a=p.a, eps=p.eps),
+            steps=steps, actor_path=list(logic.trajectory),
+            bits_per_sensor={s: int(stats.body_bits[s]) for s in self.ids},
+            sensor_trajectories={s: list(tr) or [self.starts[s]]
+                                 for s, tr in self.trajectories.items()},
+            sensor_starts=dict(self.starts), thetas={s: list(v) for s, v in self.thetas.items()},
+            uplink_bytes=int(sum(stats.payload_bytes.values())),
+            downlink_bytes=self.downlink[0],
+            rejected=sum(v for k, v in stats.verdicts.items() if k is not Verdict.ACCEPTED),
+            rounds=rounds,
+            estimate=logic.estimate() if record else None,
+            uncertainty=logic.uncertainty() if record else None,
+        )
+
+    def extras(self, span: float) -> dict[str, Any]:
+        """The runtime's additions to the `tde sim` summary."""
+        up, dl = self.up, self.downlink
+        verdicts = {v.value: int(self.logic.stats.verdicts[v]) for v in Verdict}
+        framed = self.framing is not None
+        wire = {
+            "uplink_messages": up.messages, "uplink_payload_bytes": up.payload_bytes,
+            "uplink_payload_bits": 8 * up.payload_bytes,
+            "uplink_framing_bytes": up.framing_bytes if framed else None,
+            "uplink_zenoh_bytes": up.payload_bytes + up.framing_bytes if framed else None,
+            "downlink_messages": dl[2], "downlink_payload_bytes": dl[0],
+            "downlink_framing_bytes": dl[1] if framed else None,
+            "downlink_zenoh_bytes": dl[0] + dl[1] if framed else None,
+        }
+        spans = [r.wait_s for r in self.timing]
+        return {
+            "verdicts": verdicts,
+            "wire": wire,
+            "links": {str(s): self._link_use(s, span) for s in self.ids},
+            "runtime": {
+                "rounds_communicated": len(self.timing),
+                "deadline_misses": sum(r.deadline_hit for r in self.timing),
+                "round_deadline_s": self.mission.round_deadline_s,
+                "round_wait_ms_median": 1e3 * statistics.median(spans) if spans else None,
+                "communication_s": span,
+                "missing_at_start": self.missing_at_start,
+                "membership": self.membership,
+                "unknown_sender": up.unknown_sender,
+                "receive_errors": up.receive_errors,
+                "late_after_end": up.late_after_end,
+                "inbox_dropped": self.uplink.dropped,
+                "interrupted": self.stop.is_set(),
+            },
+        }
+
+    def _link_use(self, sid: int, span: float) -> dict[str, Any]:
+        cfg = self.mission.link_of(sid)
+        received = int(self.up.received_bits[sid])
+        out: dict[str, Any] = {
+            "budget": asdict(cfg) if cfg.throttled else None,
+            "received_bits": received,
+            "accepted_bits": 8 * int(self.logic.stats.payload_bytes[sid]),
+            "accepted_messages": int(self.logic.stats.messages[sid]),
+            "rate_utilisation": None, "round_utilisation_mean": None,
+            "round_utilisation_max": None,
+        }
+        if cfg.rate_bps is not None and span > 0:
+            out["rate_utilisation"] = received / (cfg.rate_bps * span)
+        if cfg.bits_per_round is not None and self.timing:
+            use = [self.up.round_bits.get(r.t, {}).get(sid, 0) / cfg.bits_per_round
+                   for r in self.timing if sid in r.active]
+            if use:
+                out["round_utilisation_mean"] = statistics.fmean(use)
+                out["round_utilisation_max"] = max(use)
+        return out
+
+
+def run_actor(mission: Mission, bus: Bus, *, stop: threading.Event | None = None,
+              progress: Callable[[dict[str, Any]], None] | None = None,
+              framing: Framing | None = None, record: bool = True,
+              baseline: bool = True) -> ActorRun:
+    """Run the whole mission as the Actor on ``bus`` (the caller owns and closes it).
+
+    The summary has every key of ``tde sim --json`` (``uninformed_cost`` from an
+    in-process Uninformed run on the same map when ``baseline``) plus
+    ``verdicts``, ``wire``, ``links`` and ``runtime``.
+    """
+    from sim.episode import run_episode
+    from sim.methods import method
+
+    rt = ActorRuntime(mission, bus, stop=stop, progress=progress, framing=framing)
+    bus.declare_token(ACTOR_PRESENCE_KEY)
+    steps, rounds, span = rt.run()
+    res = rt.result(steps, rounds, record)
+    p = mission.params
+    base_cost = run_episode(rt.grid, p, method("uninformed")).cost if baseline else None
+    summary = {
+        **res.summary(), "uninformed_cost": base_cost,
+        "cost_ratio": res.cost / base_cost if base_cost else None, "seed": mission.seed,
+        "map": rt.grid.source, "start": list(p.start), "goal": list(p.goal),
+        **rt.extras(span),
+    }
+    return ActorRun(result=res, summary=summary, timing=rt.timing)

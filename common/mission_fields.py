@@ -1,0 +1,127 @@
+"""Strict readers of mission TOML tables: every fault names the file and the field."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from common.grid import Cell
+from common.params import ConfigError
+
+
+class MissionError(ConfigError):
+    """The mission file (or an override) is invalid; the message names the file and field."""
+
+
+def _table(data: Mapping[str, Any], name: str, source: str) -> Mapping[str, Any]:
+    t = data.get(name, {})
+    if not isinstance(t, dict):
+        raise MissionError(f"{source}: [{name}] must be a table")
+    return t
+
+
+def _only(t: Mapping[str, Any], known: set[str], source: str, where: str) -> None:
+    unknown = sorted(set(t) - known)
+    if unknown:
+        raise MissionError(
+            f"{source}: {where}: unknown field {unknown[0]!r} (known: {', '.join(sorted(known))})"
+        )
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+@dataclass(frozen=True)
+class _Reader:
+    """Typed reads of one table; every error names the file, the table and the field."""
+
+    source: str
+    where: str
+    t: Mapping[str, Any]
+
+    def _fail(self, key: str, what: str) -> MissionError:
+        return MissionError(
+            f"{self.source}: {self.where} field {key!r} {what}, got {self.t[key]!r}"
+        )
+
+    def integer(
+        self, key: str, default: int | None, *, lo: int | None = None, hi: int | None = None
+    ) -> int | None:
+        if key not in self.t:
+            return default
+        v = self.t[key]
+        if not _is_int(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
+            rng = f" in {lo}..{hi}" if hi is not None else (f" >= {lo}" if lo is not None else "")
+            raise self._fail(key, f"must be an integer{rng}")
+        return int(v)
+
+    def number(self, key: str, default: float | None, *, positive: bool) -> float | None:
+        if key not in self.t:
+            return default
+        v = self.t[key]
+        ok = (_is_int(v) or isinstance(v, float)) and math.isfinite(v)
+        if not ok or (positive and v <= 0) or (not positive and v < 0):
+            raise self._fail(
+                key, "must be a " + ("positive" if positive else "non-negative") + " number"
+            )
+        return float(v)
+
+    def boolean(self, key: str, default: bool) -> bool:
+        if key not in self.t:
+            return default
+        if not isinstance(self.t[key], bool):
+            raise self._fail(key, "must be true or false")
+        return bool(self.t[key])
+
+    def string(self, key: str, default: str) -> str:
+        if key not in self.t:
+            return default
+        if not isinstance(self.t[key], str) or not self.t[key]:
+            raise self._fail(key, "must be a non-empty string")
+        return str(self.t[key])
+
+    def choice(self, key: str, options: tuple[str, ...], default: str) -> str:
+        v = self.string(key, default)
+        if v not in options:
+            raise self._fail(key, f"must be one of {', '.join(options)}")
+        return v
+
+    def size(self, key: str) -> tuple[int, int] | None:
+        if key not in self.t:
+            return None
+        v = self.t[key]
+        dims = [v] if _is_int(v) else v
+        if (
+            not isinstance(dims, list)
+            or len(dims) not in (1, 2)
+            or not all(_is_int(d) and d >= 1 for d in dims)
+        ):
+            raise self._fail(key, "must be a positive integer H or [H, W]")
+        return (int(dims[0]), int(dims[-1]))
+
+    def cell(self, key: str) -> Cell | None:
+        if key not in self.t:
+            return None
+        v = self.t[key]
+        if not isinstance(v, list) or len(v) != 2 or not all(_is_int(x) and x >= 0 for x in v):
+            raise self._fail(key, "must be [row, col], two non-negative integers")
+        return (int(v[0]), int(v[1]))
+
+    def endpoints(self, key: str, default: tuple[str, ...]) -> tuple[str, ...]:
+        if key not in self.t:
+            return default
+        v = self.t[key]
+        if not isinstance(v, list) or not all(isinstance(e, str) and "/" in e for e in v):
+            raise self._fail(key, 'must be a list of zenoh endpoints like "tcp/HOST:PORT"')
+        return tuple(v)
+
+
+def _toml_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text

@@ -1,0 +1,401 @@
+"""``tde actor``, ``tde sensor`` and ``tde launch``: the distributed runtime's commands.
+
+Each node is its own OS process with its own Zenoh session in peer mode. The
+mission TOML (common/mission.py) is shared; ``--seed``, ``--sensors``,
+``--method``, ``--l`` and ``--set KEY=VALUE`` override it the same way in
+every process. Endpoints: the mission's ``[network]`` table, or a Zenoh json5
+file (``--zenoh-config deploy/actor.json5``), either overridden by
+``--listen`` / ``--connect``.
+
+Machine-readable lines (``--ready-lines``, what ``tde launch`` reads from a
+child's stdout): ``READY actor ENDPOINT...``, ``READY sensor ID``,
+``ROUND t ACTIVE ACCEPTED ROW COL``, ``DONE``.
+
+Exit status: 0 the mission ended (goal or step cap; a Sensor: done plan or
+signal), 2 bad input (message on stderr), 3 interrupted (Actor) or the
+Actor was lost (Sensor).
+
+Also runnable without the ``tde`` entry point: ``python -m common.runtime_cli actor ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from common.errors import TdeError
+
+log = logging.getLogger("tde.runtime")
+
+
+# ------------------------------------------------------------------ arguments
+def add_mission_arguments(p: argparse.ArgumentParser) -> None:
+    """Flags every runtime command shares: the mission file and its overrides."""
+    p.add_argument("--config", type=Path, help="mission TOML (default: built-in defaults)")
+    p.add_argument("--seed", type=int, help="seed of the Sensor starts not given in the mission")
+    p.add_argument("--sensors", type=int, help="number of Sensors (ids 1..N)")
+    p.add_argument("--method", choices=["uninformed", "tde", "greedy", "tde-single", "as", "fi"])
+    p.add_argument("--l", dest="ell", type=int, help="MDP neighbourhood radius l")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one paper parameter, e.g. --set T=10 (repeatable)",
+    )
+    p.add_argument("-v", "--verbose", action="store_true", help="log every round (stderr)")
+
+
+def mission_argv(args: argparse.Namespace) -> list[str]:
+    """The mission flags of ``args`` as a command line (what launch passes to every child)."""
+    out: list[str] = []
+    if args.config:
+        out += ["--config", str(args.config)]
+    for flag, value in (
+        ("--seed", args.seed),
+        ("--sensors", args.sensors),
+        ("--method", args.method),
+        ("--l", args.ell),
+    ):
+        if value is not None:
+            out += [flag, str(value)]
+    for item in args.set:
+        out += ["--set", item]
+    if getattr(args, "verbose", False):
+        out.append("-v")
+    return out
+
+
+def load_cli_mission(args: argparse.Namespace):
+    """The mission file with the command-line overrides, checked against its map."""
+    from common.mission import Mission, load_mission
+
+    mission = load_mission(args.config) if args.config else Mission()
+    mission = mission.override(
+        seed=args.seed, sensors=args.sensors, method=args.method, ell=args.ell, sets=tuple(args.set)
+    )
+    mission.check()
+    return mission
+
+
+def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--zenoh-config",
+        type=Path,
+        metavar="FILE",
+        help="Zenoh json5 config (e.g. deploy/actor.json5); flags override it",
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to dial, e.g. tcp/192.168.1.10:7447 (repeatable)",
+    )
+    p.add_argument(
+        "--mode",
+        choices=["peer", "client"],
+        help="Zenoh mode (default peer; client when a router is in between)",
+    )
+    p.add_argument(
+        "--ready-lines",
+        action="store_true",
+        help="print READY/ROUND/DONE lines on stdout (for tde launch)",
+    )
+    p.add_argument(
+        "--exit-with-parent",
+        action="store_true",
+        help="stop when the parent process dies (tde launch sets it)",
+    )
+
+
+def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
+    """A ZenohBus (peer mode by default): json5 file < mission [network] < flags."""
+    from common.zenoh_bus import ZenohBus, framing_bytes
+    from common.zenoh_config import ZenohSettings, get, make_config
+
+    net = mission.network
+    if args.zenoh_config:
+        listen, connect, lease = args.listen, args.connect, None
+    elif role == "actor":
+        listen, connect, lease = args.listen or net.actor_listen, args.connect or (), net.lease_ms
+    else:
+        listen, connect, lease = args.listen or (), args.connect or net.sensor_connect, net.lease_ms
+    settings = ZenohSettings(
+        mode=args.mode or (None if args.zenoh_config else "peer"),
+        listen=tuple(listen) if listen is not None else None,
+        connect=tuple(connect) if connect is not None else None,
+        lease_ms=lease,
+        shared_memory=None if args.zenoh_config else False,
+        gossip=None if args.zenoh_config or role == "actor" else False,
+    )
+    config = make_config(settings, path=args.zenoh_config)
+    sn = get(config, "transport/link/tx/sequence_number_resolution") or "32bit"
+    bus = ZenohBus(config, name=name)
+    endpoints = get(config, "listen/endpoints") or []
+
+    def framing(key: str, n: int) -> int:
+        return framing_bytes(
+            key, n, sn_resolution=sn if sn in ("8bit", "16bit", "32bit", "64bit") else "32bit"
+        )
+
+    return bus, framing, list(endpoints)
+
+
+# ------------------------------------------------------------------ process plumbing
+def install_stop(args: argparse.Namespace) -> threading.Event:
+    """SIGINT/SIGTERM (and, with --exit-with-parent, the parent's death) set the event."""
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    if getattr(args, "exit_with_parent", False):
+        parent = os.getppid()
+
+        def watch() -> None:
+            while not stop.wait(0.5):
+                if os.getppid() != parent:
+                    log.warning("parent process %d is gone; stopping", parent)
+                    stop.set()
+
+        threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+    return stop
+
+
+def setup_logging(args: argparse.Namespace, role: str) -> None:
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        stream=sys.stderr,
+        format=f"{role} %(levelname)s %(message)s",
+    )
+    # the node logic logs every bad payload or plan: a flood of garbage must not flood the log
+    for name in ("actor.node", "sensor.node"):
+        logging.getLogger(name).addFilter(RateLimit())
+
+
+class RateLimit(logging.Filter):
+    """Pass the first ``first`` records of each message template, then one in ``every``."""
+
+    def __init__(self, first: int = 20, every: int = 1000) -> None:
+        super().__init__()
+        self.first, self.every = first, every
+        self.counts: dict[str, int] = {}
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        n = self.counts[record.msg] = self.counts.get(record.msg, 0) + 1
+        if n == self.first + 1:
+            record.msg = f"{record.msg} (further ones: 1 in {self.every})"
+        return n <= self.first + 1 or n % self.every == 0
+
+
+def _line(args: argparse.Namespace, text: str) -> None:
+    if args.ready_lines:
+        print(text, flush=True)
+
+
+# ------------------------------------------------------------------ tde actor
+def run_actor_cmd(args: argparse.Namespace) -> int:
+    from actor.runtime import run_actor
+
+    setup_logging(args, "actor")
+    mission = load_cli_mission(args)
+    stop = install_stop(args)
+    bus, framing, endpoints = open_bus(args, mission, "actor", "actor")
+    try:
+        _line(args, "READY actor " + " ".join(endpoints))
+        log.info("actor: listening on %s; waiting for Sensors %s", endpoints, mission.sensor_ids)
+
+        def progress(info: dict[str, Any]) -> None:
+            r, c = info["actor"]
+            _line(args, f"ROUND {info['t']} {info['active']} {info['accepted']} {r} {c}")
+            if info["active"] or info["t"] % 50 == 0:
+                log.info(
+                    "actor: round %d, %d/%d payloads, actor at (%d, %d)",
+                    info["t"],
+                    info["accepted"],
+                    info["active"],
+                    r,
+                    c,
+                )
+
+        run = run_actor(
+            mission,
+            bus,
+            stop=stop,
+            progress=progress,
+            framing=framing,
+            record=bool(args.out),
+            baseline=not args.no_baseline,
+        )
+    finally:
+        bus.close()
+    if args.out:
+        write_actor_outputs(args.out, mission, run, args.snapshot, figures=args.figures)
+    _line(args, "DONE")
+    s = run.summary
+    if args.json:
+        print(json.dumps(s), flush=True)
+    elif not args.ready_lines:
+        print(summary_line(s))
+    return 3 if s["runtime"]["interrupted"] else 0
+
+
+def summary_line(s: dict[str, Any]) -> str:
+    """The one-line summary ``tde sim`` prints, plus the runtime's verdicts."""
+    base = s.get("uninformed_cost")
+    rt, v = s["runtime"], s["verdicts"]
+    return (
+        f"{s['method']}: reached_goal={s['reached_goal']} cost={s['cost']:.3f} "
+        f"(uninformed {base:.3f}) "
+        if base is not None
+        else f"{s['method']}: reached_goal={s['reached_goal']} cost={s['cost']:.3f} "
+    ) + (
+        f"steps={s['steps']} bits={s['bits_total']} | rounds={rt['rounds_communicated']} "
+        f"accepted={v['accepted']} stale={v['stale']} malformed={v['malformed']}"
+    )
+
+
+def write_actor_outputs(
+    out: Path, mission: Any, run: Any, snapshots: list[int], *, figures: bool
+) -> None:
+    """summary.json, timing.json and (with ``figures``) the snapshot and decoded-map PNGs."""
+    from dataclasses import asdict
+
+    from sim.cli import write_episode_outputs
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "timing.json").write_text(json.dumps([asdict(r) for r in run.timing]) + "\n")
+    if figures:
+        write_episode_outputs(out, mission.grid, run.result, run.summary, snapshots)
+    else:
+        (out / "summary.json").write_text(json.dumps(run.summary, indent=2) + "\n")
+
+
+# ------------------------------------------------------------------ tde sensor
+def run_sensor_cmd(args: argparse.Namespace) -> int:
+    from sensor.runtime import SimulatedBody, fly_vehicle, land_vehicle, run_sensor, sensor_logic
+    from sim.world import World
+
+    setup_logging(args, f"sensor{args.id}")
+    mission = load_cli_mission(args)
+    if args.id not in mission.sensor_ids:
+        raise TdeError(f"--id {args.id}: this mission has Sensors {mission.sensor_ids}")
+    p = mission.run_params()
+    logic, start = sensor_logic(mission, args.id)
+    start = args.start or start
+    world = World(mission.grid, actor_view=p.actor_view, sensor_view=p.sensor_view)
+    stop = install_stop(args)
+    vehicle = None
+    if args.vehicle:
+        vehicle, body = fly_vehicle(args.vehicle, mission, args.id, world, start)
+    else:
+        body = SimulatedBody(world, start)
+    try:
+        bus, _, _ = open_bus(args, mission, "sensor", f"sensor{args.id}")
+        try:
+            report = run_sensor(
+                mission,
+                args.id,
+                bus,
+                body,
+                logic=logic,
+                stop=stop,
+                on_ready=lambda: _line(args, f"READY sensor {args.id}"),
+            )
+        finally:
+            bus.close()
+    finally:
+        if vehicle is not None:
+            land_vehicle(vehicle)
+    if args.stats:
+        args.stats.parent.mkdir(parents=True, exist_ok=True)
+        args.stats.write_text(json.dumps(report.to_json()) + "\n")
+    log.info("sensor %d: %s after %d rounds", args.id, report.outcome, len(report.rounds))
+    _line(args, "DONE")
+    return 3 if report.outcome == "actor_lost" else 0
+
+
+# ------------------------------------------------------------------ registration
+def _cells_arg(text: str):
+    from sim.cli import _cell
+
+    return _cell(text)
+
+
+def _ints_arg(text: str) -> list[int]:
+    from sim.cli import _ints
+
+    return _ints(text)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    a = sub.add_parser("actor", help="run the Actor as a Zenoh peer")
+    add_mission_arguments(a)
+    add_zenoh_arguments(a)
+    a.add_argument("--out", type=Path, help="folder for summary.json, timing.json (and figures)")
+    a.add_argument("--figures", action="store_true", help="also draw the figures into --out")
+    a.add_argument(
+        "--snapshot",
+        type=_ints_arg,
+        default=[],
+        metavar="T1,T2",
+        help="rounds of the Fig. 7-style snapshots (with --figures)",
+    )
+    a.add_argument(
+        "--no-baseline",
+        action="store_true",
+        help="skip the in-process Uninformed run (uninformed_cost is null)",
+    )
+    a.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    a.set_defaults(func=run_actor_cmd)
+
+    s = sub.add_parser("sensor", help="run one Sensor as a Zenoh peer")
+    s.add_argument("--id", type=int, required=True, help="Sensor id (1..N)")
+    add_mission_arguments(s)
+    add_zenoh_arguments(s)
+    s.add_argument(
+        "--start", type=_cells_arg, metavar="R,C", help="start cell (default: the mission's)"
+    )
+    s.add_argument(
+        "--vehicle",
+        metavar="ENDPOINT",
+        help="fly a MAVLink vehicle at this pymavlink endpoint (udpout:HOST:PORT)",
+    )
+    s.add_argument("--stats", type=Path, help="write the Sensor's report (JSON) here on exit")
+    s.set_defaults(func=run_sensor_cmd)
+
+    from sim.launch import add_arguments as launch_arguments
+    from sim.launch import run as launch_run
+
+    la = sub.add_parser("launch", help="run Actor + Sensors as local processes over Zenoh")
+    launch_arguments(la)
+    la.set_defaults(func=launch_run)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="tde")
+    register(parser.add_subparsers(dest="command", metavar="COMMAND", required=True))
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except TdeError as e:
+        print(f"tde {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,355 @@
+"""The Sensor process loop: :class:`~sensor.node.SensorNode` on a bus, until the mission ends.
+
+``run_sensor`` is transport-free (any :class:`~common.bus.Bus`: Zenoh in
+``tde sensor``, the in-memory hub in tests). Its steps:
+
+1. build the node logic exactly as :func:`sim.episode.sensor_fleet` does for
+   this Sensor id (same method, route, templates), so a lossless distributed
+   run gives the in-process result bit for bit;
+2. apply the mission's link budget for ``s/<id>`` through
+   :class:`common.link_model.ThrottledBus` (payload bits, per round and/or a
+   token bucket); with ``fit_templates`` the encoder only considers the
+   templates whose payload can pass the budget;
+3. declare the presence token ``l/s/<id>`` (after subscribing to the plans,
+   so an Actor that sees the token reaches the subscriber), then handle each
+   plan with :meth:`SensorNode.handle` (sense, encode, publish, move);
+4. stop on the Actor's done plan, on ``stop`` (SIGINT/SIGTERM in the CLI), when
+   the Actor's token ``l/a`` has been gone for ``actor_lost_s``, or when no Actor
+   appeared within ``join_timeout_s``; flush
+   what is still held or queued before returning (no lost last message).
+
+Each round's compute time is the wall time from taking the plan out of the
+inbox to handing the payload to the bus (``tde bench round`` subtracts it).
+Bodies: :class:`sim.world.SimulatedSensorBody` (direct kinematics) or
+:class:`VehicleBody`, a MAVLink copter through
+:class:`~sensor.vehicle_link.VehicleLink` (lockstep: deterministic).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from common.bus import Bus, Inbox
+from common.codebook import Codebook, default_codebook
+from common.codec import PayloadFormat
+from common.errors import TdeError
+from common.grid import Cell
+from common.link_model import ThrottledBus, TokenBucketLink
+from common.messages import PRESENCE_PREFIX, SENSOR_KEY_PREFIX, MessageError, PlanMessage
+from common.mission import Mission
+from sensor.node import BodyError, SensorLogic, SensorNode
+from sim.world import SimulatedSensorBody, World
+
+log = logging.getLogger("tde.sensor")
+
+ACTOR_PRESENCE_KEY = f"{PRESENCE_PREFIX}/a"
+
+
+def sensor_presence_key(sensor_id: int) -> str:
+    """The liveliness token of Sensor ``sensor_id``: ``l/s/<id>``."""
+    return f"{PRESENCE_PREFIX}/{SENSOR_KEY_PREFIX}/{sensor_id}"
+
+
+@dataclass
+class SensorRound:
+    """What one handled plan produced (positions as [row, col])."""
+
+    t: int
+    theta: int
+    body_bits: int
+    payload_bytes: int
+    position: list[int]
+    compute_s: float
+
+
+@dataclass
+class SensorReport:
+    """The Sensor's own account of the mission (written to ``--stats`` as JSON)."""
+
+    sensor_id: int
+    outcome: str = "running"  # done | stopped | actor_lost
+    rounds: list[SensorRound] = field(default_factory=list)
+    rejected_plans: int = 0
+    thetas_allowed: list[int] = field(default_factory=list)
+    link: dict[str, Any] | None = None
+    wire: dict[str, int] = field(default_factory=dict)
+    vehicle: dict[str, Any] | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["body_bits_total"] = sum(r.body_bits for r in self.rounds)
+        out["payload_bytes_total"] = sum(r.payload_bytes for r in self.rounds)
+        return out
+
+
+# ------------------------------------------------------------------ node logic
+def allowed_thetas(mission: Mission, sensor_id: int, codebook: Codebook) -> tuple[int, ...] | None:
+    """The templates Sensor ``sensor_id`` may choose: the method's, cut to its link budget.
+
+    None means the whole codebook (what the in-process simulator passes).
+    """
+    from sim.methods import method
+
+    base = method(mission.method).thetas
+    link = mission.link_of(sensor_id)
+    limit = link.max_payload_bits()
+    if not link.fit_templates or limit is None:
+        return base
+    fmt = PayloadFormat.from_params(mission.run_params())
+    pool = base or tuple(codebook.thetas)
+    fits = tuple(t for t in pool if 8 * fmt.payload_bytes(codebook.template(t).k) <= limit)
+    if not fits:
+        raise BodyError(f"Sensor {sensor_id}: no template fits its link budget of {limit} bits")
+    return fits
+
+
+def sensor_logic(mission: Mission, sensor_id: int, codebook: Codebook | None = None
+                 ) -> tuple[SensorLogic, Cell]:
+    """Sensor ``sensor_id``'s node logic and start, built as sim.episode.sensor_fleet does."""
+    from sim.methods import method, square_route
+
+    codebook = codebook or default_codebook()
+    m = method(mission.method, direction=mission.direction)
+    params = mission.run_params()
+    grid = mission.grid
+    start = mission.sensor_starts()[sensor_id]
+    route = (square_route(start, params.T, grid.shape, codebook.window[0], m.direction)
+             if m.sensor_policy == "predefined" else ())
+    logic = SensorLogic(
+        sensor_id=sensor_id, params=params, codebook=codebook,
+        fmt=PayloadFormat.from_params(params), map_shape=grid.shape,
+        policy=m.sensor_policy, route=route, thetas=allowed_thetas(mission, sensor_id, codebook),
+    )
+    return logic, start
+
+
+# ------------------------------------------------------------------ bodies
+SimulatedBody = SimulatedSensorBody  # direct kinematics on the mission map
+
+
+class VehicleBody:
+    """A Sensor body that flies a MAVLink copter: position from telemetry, one cell per move.
+
+    ``link`` is a connected :class:`~sensor.vehicle_link.VehicleLink` whose
+    GeoFrame matches the map; ``move_timeout_s`` is in vehicle seconds. A move
+    that is not REACHED is counted and logged; the next round senses wherever
+    the telemetry then says the vehicle is.
+    """
+
+    def __init__(self, link: Any, world: World, *, move_timeout_s: float = 30.0) -> None:
+        self.link = link
+        self.world = world
+        self.move_timeout_s = move_timeout_s
+        self.moves = 0
+        self.missed = 0
+        self.trajectory: list[Cell] = []
+
+    def position(self) -> Cell:
+        cell = self.link.position_cell()
+        if not self.trajectory or self.trajectory[-1] != cell:
+            self.trajectory.append(cell)
+        return cell
+
+    def sense(self, position: Cell) -> np.ndarray:
+        return _window(self.world, position)
+
+    def move_to(self, target: Cell) -> None:
+        res = self.link.goto_cell(target, timeout=self.move_timeout_s)
+        self.moves += 1
+        if not res.reached:
+            self.missed += 1
+            log.warning("sensor vehicle %d: move to %s %s (%s), at %s", self.link.sysid, target,
+                        res.outcome.value, res.detail, res.position)
+
+    def report(self) -> dict[str, Any]:
+        return {"moves": self.moves, "missed": self.missed,
+                "bad_packets": int(getattr(self.link, "bad_packets", 0))}
+
+
+def fly_vehicle(endpoint: str, mission: Mission, sensor_id: int, world: World,
+                start: Cell) -> tuple[Any, VehicleBody]:
+    """Connect to the Sensor's vehicle (home = its start cell), take off, wrap it as a body.
+
+    Returns the connected :class:`~sensor.vehicle_link.VehicleLink` (land it with
+    :func:`land_vehicle`) and the body; raises a TdeError if the vehicle cannot fly.
+    """
+    from sensor.vehicle_link import VehicleLink
+    from sim.vehicle.geo import GeoFrame
+
+    v = mission.vehicles
+    geo = GeoFrame(map_shape=mission.grid.shape, home_cell=start, cell_size_m=v.cell_size_m)
+    link = VehicleLink(endpoint, sysid=sensor_id, geo=geo, lockstep=v.lockstep,
+                       lockstep_step_s=v.lockstep_step_s)
+    link.connect()
+    try:
+        res = link.start_flight(v.altitude_m)
+        if res.reached and link.position_cell() != start:
+            res = link.goto_cell(start, timeout=10 * v.move_timeout_s)
+        if not res.reached:
+            raise BodyError(f"vehicle {sensor_id}: cannot fly to its start {start}: "
+                            f"{res.outcome.value} {res.detail}")
+    except BaseException:
+        link.close()
+        raise
+    return link, VehicleBody(link, world, move_timeout_s=v.move_timeout_s)
+
+
+def land_vehicle(link: Any) -> None:
+    """Land (best effort: a failure is logged) and close the link."""
+    try:
+        link.land()
+    except TdeError as e:
+        log.warning("vehicle %d: landing failed: %s", link.sysid, e)
+    finally:
+        link.close()
+
+
+def _window(world: World, position: Cell) -> np.ndarray:
+    return world.sensor_window(position)  # BodyError when the view does not fit
+
+
+# ------------------------------------------------------------------ the loop
+class _MeteredBus(Bus):
+    """Passes everything on; remembers when the node last published (for compute times)."""
+
+    def __init__(self, inner: Bus) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.last_publish: float | None = None
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self.last_publish = time.perf_counter()
+        self.inner.publish(key, payload)
+
+    def subscribe(self, key_expr: str, *, capacity: int = 1024) -> Inbox:
+        return self.inner.subscribe(key_expr, capacity=capacity)
+
+    def declare_token(self, key: str) -> None:
+        self.inner.declare_token(key)
+
+    def alive(self, key_expr: str) -> set[str]:
+        return self.inner.alive(key_expr)
+
+    def flush(self, timeout: float = 1.0) -> Any:
+        return self.inner.flush(timeout)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def _plan_round(data: bytes) -> int | None:
+    try:
+        return PlanMessage.decode(data).t
+    except MessageError:
+        return None
+
+
+def run_sensor(
+    mission: Mission,
+    sensor_id: int,
+    bus: Bus,
+    body: Any,
+    *,
+    logic: SensorLogic | None = None,
+    stop: threading.Event | None = None,
+    poll_s: float = 0.05,
+    on_ready: Any = None,
+) -> SensorReport:
+    """Serve the mission as Sensor ``sensor_id`` on ``bus`` with ``body`` until it ends.
+
+    The caller owns (and closes) ``bus``; everything published here is flushed
+    before returning. ``on_ready()`` is called once the presence token is out.
+    """
+    stop = stop or threading.Event()
+    if logic is None:
+        logic, _ = sensor_logic(mission, sensor_id)
+    report = SensorReport(sensor_id=sensor_id, thetas_allowed=list(logic.encoder.thetas))
+    link_cfg = mission.link_of(sensor_id)
+    shaper: TokenBucketLink | None = None
+    throttled: ThrottledBus | None = None
+    inner: Bus = bus
+    if link_cfg.throttled:
+        shaper = TokenBucketLink(link_cfg.budget())  # type: ignore[arg-type]
+        throttled = ThrottledBus(bus, {f"{SENSOR_KEY_PREFIX}/{sensor_id}": shaper}, time.monotonic)
+        inner = throttled
+    metered = _MeteredBus(inner)
+    node = SensorNode(logic, metered, body)
+    bus.declare_token(sensor_presence_key(sensor_id))
+    log.info("sensor %d: ready (%s policy, templates %s)", sensor_id, logic.policy,
+             list(logic.encoder.thetas))
+    if on_ready is not None:
+        on_ready()
+    try:
+        report.outcome = _serve(mission, bus, node, metered, throttled, report, stop, poll_s)
+    finally:
+        if throttled is not None:
+            throttled.flush(2.0)
+            throttled.scheduler.close()
+        bus.flush(1.0)
+    report.rejected_plans = node.rejected
+    if shaper is not None:
+        c = shaper.counters()
+        report.link = {**asdict(c), "budget": asdict(link_cfg)}
+    report.wire = _wire_counts(bus, node.key)
+    if isinstance(body, VehicleBody):
+        report.vehicle = body.report()
+    return report
+
+
+def _serve(mission: Mission, bus: Bus, node: SensorNode, metered: _MeteredBus,
+           throttled: ThrottledBus | None, report: SensorReport, stop: threading.Event,
+           poll_s: float) -> str:
+    sid = node.logic.sensor_id
+    actor_seen = False
+    lost_since: float | None = time.monotonic()  # not seen yet counts as lost since start
+    while not stop.is_set():
+        msg = node.plans.get(timeout=poll_s)
+        if msg is None:
+            if bus.alive(ACTOR_PRESENCE_KEY):
+                actor_seen, lost_since = True, None
+                continue
+            lost_since = lost_since or time.monotonic()
+            limit = mission.actor_lost_s if actor_seen else mission.join_timeout_s
+            if time.monotonic() - lost_since > limit:
+                log.warning("sensor %d: %s for %.1f s; stopping", sid,
+                            "the Actor has been gone" if actor_seen else "no Actor", limit)
+                return "actor_lost"
+            continue
+        actor_seen, lost_since = True, None
+        t = _plan_round(msg.payload)
+        if throttled is not None and t is not None:
+            throttled.round = t
+        started = time.perf_counter()
+        metered.last_publish = None
+        step = node.handle(msg.payload)
+        if node.done:
+            log.info("sensor %d: mission over after %d rounds", sid, len(report.rounds))
+            return "done"
+        if step is None:
+            continue
+        sent = metered.last_publish or time.perf_counter()
+        report.rounds.append(SensorRound(
+            t=step.t, theta=step.theta, body_bits=step.body_bits,
+            payload_bytes=len(step.payload), position=list(step.position),
+            compute_s=sent - started,
+        ))
+        log.debug("sensor %d: round %d theta=%d %d bits", sid, step.t, step.theta,
+                  step.body_bits)
+    return "stopped"
+
+
+def _wire_counts(bus: Bus, key: str) -> dict[str, int]:
+    """Zenoh-level counts of the uplink key, when the bus keeps them (ZenohBus)."""
+    sent = getattr(bus, "sent_messages", None)
+    if sent is None:
+        return {}
+    payload = int(bus.sent_payload_bytes[key])  # type: ignore[attr-defined]
+    framing = int(bus.sent_framing_bytes[key])  # type: ignore[attr-defined]
+    return {"messages": int(sent[key]), "payload_bytes": payload, "framing_bytes": framing,
+            "zenoh_bytes": payload + framing}
