@@ -147,12 +147,16 @@ def run_experiment(args: argparse.Namespace) -> int:
         raise UserError("--sims and --workers must be >= 1")
     grid, params = resolve_mission(args)
     scenario = SCENARIOS[args.scenario]
-    bar = tqdm(total=None, desc=args.scenario, unit="ep", file=sys.stderr,
-               disable=not sys.stderr.isatty() and bool(args.json))
+    tty = sys.stderr.isatty()
+    bar = tqdm(total=None, desc=args.scenario, unit="ep", file=sys.stderr, disable=not tty)
+    step = {"next": 0}
 
     def progress(done: int, total: int) -> None:
         bar.total = total
         bar.update(done - bar.n)
+        if not tty and (done >= step["next"] or done == total):  # a log line every 5 %
+            print(f"{args.scenario}: {done}/{total} episodes", file=sys.stderr, flush=True)
+            step["next"] = done + max(1, total // 20)
 
     rows, summary = run_scenario(scenario, grid, params, sims=args.sims, seed=args.seed,
                                  workers=args.workers, progress=progress)
