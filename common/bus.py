@@ -130,6 +130,32 @@ class Bus(ABC):
         self.close()
 
 
+class ForwardingBus(Bus):
+    """A bus that passes everything on to ``inner``; subclasses override what they change."""
+
+    def __init__(self, inner: Bus) -> None:
+        self.inner = inner
+        self.name = inner.name
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self.inner.publish(key, payload)
+
+    def subscribe(self, key_expr: str, *, capacity: int = 1024) -> Inbox:
+        return self.inner.subscribe(key_expr, capacity=capacity)
+
+    def declare_token(self, key: str) -> None:
+        self.inner.declare_token(key)
+
+    def alive(self, key_expr: str) -> set[str]:
+        return self.inner.alive(key_expr)
+
+    def flush(self, timeout: float = 1.0) -> bool:
+        return self.inner.flush(timeout) is not False
+
+    def close(self) -> None:
+        self.inner.close()
+
+
 class InMemoryHub:
     """A process-local network: every :meth:`bus` is a node attached to it.
 

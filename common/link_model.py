@@ -29,7 +29,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import Enum
 
-from common.bus import Bus, Inbox, key_matches
+from common.bus import Bus, ForwardingBus, key_matches
 from common.link_schedulers import ThreadScheduler, VirtualScheduler
 from common.params import ConfigError
 
@@ -232,7 +232,7 @@ def link_for(links: Mapping[str, TokenBucketLink], key: str) -> TokenBucketLink 
     return next((ln for expr, ln in links.items() if key_matches(expr, key)), None)
 
 
-class ThrottledBus(Bus):
+class ThrottledBus(ForwardingBus):
     """A :class:`Bus` whose publications on linked keys pass through their link model first.
 
     ``links`` maps a key expression (``"s/3"``, or ``"s/*"`` for one shared
@@ -252,8 +252,7 @@ class ThrottledBus(Bus):
         *,
         scheduler: VirtualScheduler | ThreadScheduler | None = None,
     ) -> None:
-        self.inner = inner
-        self.name = inner.name
+        super().__init__(inner)
         self.links = dict(links)
         self.clock = clock
         self.scheduler = scheduler if scheduler is not None else ThreadScheduler(clock)
@@ -281,15 +280,6 @@ class ThrottledBus(Bus):
         else:
             data = bytes(payload)
             self.scheduler.schedule(decision.deliver_at, lambda: self.inner.publish(key, data))
-
-    def subscribe(self, key_expr: str, *, capacity: int = 1024) -> Inbox:
-        return self.inner.subscribe(key_expr, capacity=capacity)
-
-    def declare_token(self, key: str) -> None:
-        self.inner.declare_token(key)
-
-    def alive(self, key_expr: str) -> set[str]:
-        return self.inner.alive(key_expr)
 
     def flush(self, timeout: float = 1.0) -> bool:
         """Wait (bounded) for the held deliveries, then flush the inner bus; True if both did."""

@@ -210,8 +210,18 @@ def run_actor_cmd(args: argparse.Namespace) -> int:
 
     setup_logging(args, "actor")
     mission = load_cli_mission(args)
+    plog = recovered = contents = None
+    if args.log is not None:
+        from actor.replay import open_payload_log
+
+        plog, recovered, contents = open_payload_log(args.log, mission)
     stop = install_stop(args)
-    bus, framing, endpoints = open_bus(args, mission, "actor", "actor")
+    try:
+        bus, framing, endpoints = open_bus(args, mission, "actor", "actor")
+    except BaseException:
+        if plog is not None:
+            plog.close()
+        raise
     try:
         _line(args, "READY actor " + " ".join(endpoints))
         log.info("actor: listening on %s; waiting for Sensors %s", endpoints, mission.sensor_ids)
@@ -237,9 +247,18 @@ def run_actor_cmd(args: argparse.Namespace) -> int:
             framing=framing,
             record=bool(args.out),
             baseline=not args.no_baseline,
+            payload_log=plog,
+            recovered=recovered,
         )
     finally:
         bus.close()
+        if plog is not None:
+            plog.close()
+    if contents is not None:
+        from actor.replay import recovery_summary
+
+        rec = run.summary["runtime"]
+        rec["recovery"] = {**(rec["recovery"] or {}), **recovery_summary(contents)}
     if args.out:
         write_actor_outputs(args.out, mission, run, args.snapshot, figures=args.figures)
     _line(args, "DONE")
@@ -358,6 +377,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="skip the in-process Uninformed run (uninformed_cost is null)",
     )
     a.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    a.add_argument(
+        "--log",
+        type=Path,
+        metavar="FILE",
+        help="append-only payload log; if FILE exists, replay it and resume (crash recovery)",
+    )
     a.set_defaults(func=run_actor_cmd)
 
     s = sub.add_parser("sensor", help="run one Sensor as a Zenoh peer")
@@ -384,17 +409,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m common.runtime_cli``: only the runtime commands (light for child processes)."""
+    from common.cli import run_parsed
+
     parser = argparse.ArgumentParser(prog="tde")
     register(parser.add_subparsers(dest="command", metavar="COMMAND", required=True))
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    except TdeError as e:
-        print(f"tde {args.command}: error: {e}", file=sys.stderr)
-        return 2
+    return run_parsed(parser, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from common.bus import Bus, Inbox
+from common.bus import Bus, ForwardingBus
 from common.codebook import Codebook, default_codebook
 from common.codec import PayloadFormat
 from common.errors import TdeError
@@ -215,32 +215,16 @@ def _window(world: World, position: Cell) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ the loop
-class _MeteredBus(Bus):
+class _MeteredBus(ForwardingBus):
     """Passes everything on; remembers when the node last published (for compute times)."""
 
     def __init__(self, inner: Bus) -> None:
-        self.inner = inner
-        self.name = inner.name
+        super().__init__(inner)
         self.last_publish: float | None = None
 
     def publish(self, key: str, payload: bytes) -> None:
         self.last_publish = time.perf_counter()
         self.inner.publish(key, payload)
-
-    def subscribe(self, key_expr: str, *, capacity: int = 1024) -> Inbox:
-        return self.inner.subscribe(key_expr, capacity=capacity)
-
-    def declare_token(self, key: str) -> None:
-        self.inner.declare_token(key)
-
-    def alive(self, key_expr: str) -> set[str]:
-        return self.inner.alive(key_expr)
-
-    def flush(self, timeout: float = 1.0) -> Any:
-        return self.inner.flush(timeout)
-
-    def close(self) -> None:
-        self.inner.close()
 
 
 def _plan_round(data: bytes) -> int | None:
