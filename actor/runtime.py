@@ -35,6 +35,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from actor.node import ActorLogic, Verdict
+from actor.payload_log import LoggedRound, PayloadLog
 from actor.planner import path_cost
 from common.bus import Bus, Message
 from common.codebook import default_codebook
@@ -70,6 +71,8 @@ class RoundTiming:
     published_at: float = 0.0  # time.monotonic() (system-wide on Linux)
     arrivals: dict[int, float] = field(default_factory=dict)
     deadline_hit: bool = False
+    replayed: bool = False  # rebuilt from the payload log after a restart (no wall times)
+    dropped: dict[int, float] = field(default_factory=dict)  # Sensor -> monotonic time dropped
 
 
 @dataclass
@@ -100,7 +103,9 @@ class ActorRuntime:
 
     def __init__(self, mission: Mission, bus: Bus, *, stop: threading.Event | None = None,
                  progress: Callable[[dict[str, Any]], None] | None = None,
-                 framing: Framing | None = None, poll_s: float = 0.02) -> None:
+                 framing: Framing | None = None, poll_s: float = 0.02,
+                 payload_log: PayloadLog | None = None,
+                 recovered: list[LoggedRound] | None = None) -> None:
         from sim.methods import method
 
         self.mission = mission
@@ -129,6 +134,10 @@ class ActorRuntime:
         self.trajectories: dict[int, list[Cell]] = {s: [] for s in self.ids}
         self.thetas: dict[int, list[int]] = {s: [] for s in self.ids}
         self.downlink = [0, 0, 0]  # payload bytes, framing bytes, messages
+        self.payload_log = payload_log
+        self.recovered = recovered or []
+        self.recovery: dict[str, Any] | None = None
+        self.replaying = False
 
     # -- membership ---------------------------------------------------------
     def alive_ids(self) -> set[int]:
@@ -154,10 +163,12 @@ class ActorRuntime:
 
     def _track(self, t: int, before: set[int], now: set[int]) -> None:
         for sid in sorted(now - before):
-            self.membership.append({"t": t, "sensor": sid, "event": "joined"})
+            self.membership.append({"t": t, "sensor": sid, "event": "joined",
+                                    "at": time.monotonic()})
             log.info("actor: Sensor %d joined, taken in at round %d", sid, t)
         for sid in sorted(before - now):
-            self.membership.append({"t": t, "sensor": sid, "event": "left"})
+            self.membership.append({"t": t, "sensor": sid, "event": "left",
+                                    "at": time.monotonic()})
             log.warning("actor: Sensor %d left before round %d", sid, t)
 
     # -- uplink ---------------------------------------------------------------
@@ -178,6 +189,8 @@ class ActorRuntime:
             log.warning("actor: payload on %r could not be handled: %s", msg.key, e)
             return sid, None
         if verdict is Verdict.ACCEPTED:
+            if self.payload_log is not None and not self.replaying:
+                self.payload_log.payload(self.logic.round, msg.key, msg.payload)
             per = up.round_bits.setdefault(self.logic.round, {})
             per[sid] = per.get(sid, 0) + 8 * len(msg.payload)
         return sid, verdict
@@ -196,7 +209,7 @@ class ActorRuntime:
         return sid
 
     def wait_round(self, timing: RoundTiming, published: float) -> None:
-        pending = set(timing.active)
+        pending = set(timing.active) - set(timing.arrivals)  # minus those replayed from the log
         deadline = published + self.mission.round_deadline_s
         while pending and not self.stop.is_set():
             now = time.monotonic()
@@ -212,7 +225,10 @@ class ActorRuntime:
                 if verdict is Verdict.ACCEPTED and sid in pending:
                     pending.discard(sid)
                     timing.arrivals[sid] = arrived
-            pending &= self.alive_ids()
+            gone = pending - self.alive_ids()
+            if gone:  # dropped mid-round: its token went (killed, or its lease expired)
+                timing.dropped.update({s: time.monotonic() for s in gone})
+                pending -= gone
         timing.wait_s = time.monotonic() - published
 
     # -- rounds -----------------------------------------------------------------
@@ -225,10 +241,16 @@ class ActorRuntime:
         rounds: list[RoundRecord] = []
         alive_before: set[int] = set(self.ids) - set(self.missing_at_start)
         comm_start = comm_end = None
-        t = 0
+        t, open_round = 0, None
+        if self.recovered:
+            from actor.replay import replay_rounds, resume_open_round
+
+            t, open_round, alive_before = replay_rounds(self, self.recovered, rounds)
         while not logic.at_goal and t < p.max_actor_steps and not self.stop.is_set():
             alive = self.alive_ids() if t <= p.T else set()
-            if t <= p.T:
+            if open_round is not None and open_round.t == t:
+                alive = set(open_round.active)  # the plan of this round may be out already
+            elif t <= p.T:
                 self._track(t, alive_before, alive)
                 alive_before = alive
             active = [s for s in self.ids if s in alive]
@@ -239,6 +261,10 @@ class ActorRuntime:
             if active:
                 timing = RoundTiming(t=t, active=active, plan_s=time.perf_counter() - t0,
                                      wait_s=0.0)
+                if open_round is not None and open_round.t == t:
+                    resume_open_round(self, open_round, timing)
+                elif self.payload_log is not None:
+                    self.payload_log.begin_round(t, active)  # fsync'd before the plan goes out
                 published = self._publish(plan, len(active))
                 timing.published_at = published
                 comm_start = comm_start or published
@@ -246,7 +272,11 @@ class ActorRuntime:
                 self._close_round(t)
                 comm_end = time.monotonic()
                 self.timing.append(timing)
+            elif self.payload_log is not None and not (open_round and open_round.t == t):
+                self.payload_log.begin_round(t, [], sync=False)
             logic.observe(*self.world.actor_observation(logic.advance()))
+            if self.payload_log is not None:
+                self.payload_log.end_round(t, logic.position)
             self._report(t, active)
             t += 1
         if self.ids:
@@ -275,11 +305,14 @@ class ActorRuntime:
         data = plan.encode()
         published = time.monotonic()
         self.bus.publish(PLAN_KEY, data)
+        self.count_downlink(data, receivers)
+        return published
+
+    def count_downlink(self, data: bytes, receivers: int) -> None:
         self.downlink[0] += len(data) * receivers
         self.downlink[2] += receivers
         if self.framing is not None:
             self.downlink[1] += self.framing(PLAN_KEY, len(data)) * receivers
-        return published
 
     def _close_round(self, t: int) -> None:
         for sid, (msg, _ab) in sorted(self.logic.pending.items()):
@@ -334,7 +367,7 @@ class ActorRuntime:
             "downlink_framing_bytes": dl[1] if framed else None,
             "downlink_zenoh_bytes": dl[0] + dl[1] if framed else None,
         }
-        spans = [r.wait_s for r in self.timing]
+        spans = [r.wait_s for r in self.timing if not r.replayed]
         return {
             "verdicts": verdicts,
             "wire": wire,
@@ -352,6 +385,7 @@ class ActorRuntime:
                 "late_after_end": up.late_after_end,
                 "inbox_dropped": self.uplink.dropped,
                 "interrupted": self.stop.is_set(),
+                "recovery": self.recovery,
             },
         }
 
@@ -380,17 +414,21 @@ class ActorRuntime:
 def run_actor(mission: Mission, bus: Bus, *, stop: threading.Event | None = None,
               progress: Callable[[dict[str, Any]], None] | None = None,
               framing: Framing | None = None, record: bool = True,
-              baseline: bool = True) -> ActorRun:
+              baseline: bool = True, payload_log: PayloadLog | None = None,
+              recovered: list[LoggedRound] | None = None) -> ActorRun:
     """Run the whole mission as the Actor on ``bus`` (the caller owns and closes it).
 
     The summary has every key of ``tde sim --json`` (``uninformed_cost`` from an
     in-process Uninformed run on the same map when ``baseline``) plus
-    ``verdicts``, ``wire``, ``links`` and ``runtime``.
+    ``verdicts``, ``wire``, ``links`` and ``runtime``. With ``payload_log`` every
+    accepted payload and round is logged (actor/payload_log.py); ``recovered`` (the
+    rounds of an existing log) are replayed first (actor/replay.py).
     """
     from sim.episode import run_episode
     from sim.methods import method
 
-    rt = ActorRuntime(mission, bus, stop=stop, progress=progress, framing=framing)
+    rt = ActorRuntime(mission, bus, stop=stop, progress=progress, framing=framing,
+                      payload_log=payload_log, recovered=recovered)
     bus.declare_token(ACTOR_PRESENCE_KEY)
     steps, rounds, span = rt.run()
     res = rt.result(steps, rounds, record)

@@ -212,9 +212,10 @@ def run_actor_cmd(args: argparse.Namespace) -> int:
     mission = load_cli_mission(args)
     plog = recovered = contents = None
     if args.log is not None:
-        from actor.replay import open_payload_log
+        from actor.replay import fault_wrapped, open_payload_log
 
         plog, recovered, contents = open_payload_log(args.log, mission)
+        plog = fault_wrapped(plog, os.environ.get("TDE_FAULT_ACTOR_CRASH"))
     stop = install_stop(args)
     try:
         bus, framing, endpoints = open_bus(args, mission, "actor", "actor")

@@ -74,13 +74,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_sim)
 
     e = sub.add_parser("experiment", help="run a scenario of the paper (Tables 1 and 2)")
-    e.add_argument("scenario", choices=["scenario1", "scenario2"])
+    e.add_argument("scenario", choices=["scenario1", "scenario2", "link-budget"])
     add_map_arguments(e)
     e.add_argument("--sims", type=int, default=100, help="episodes (default 100)")
     e.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--out", type=Path, default=Path("runs/experiment"))
     e.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    from sim.link_budget_cli import add_arguments as link_budget_arguments
+
+    link_budget_arguments(e)
     e.set_defaults(func=run_experiment)
 
 
@@ -145,6 +148,10 @@ def run_experiment(args: argparse.Namespace) -> int:
 
     if args.sims < 1 or args.workers < 1:
         raise UserError("--sims and --workers must be >= 1")
+    if args.scenario == "link-budget":
+        from sim.link_budget_cli import run_link_budget_cmd
+
+        return run_link_budget_cmd(args)
     grid, params = resolve_mission(args)
     scenario = SCENARIOS[args.scenario]
     tty = sys.stderr.isatty()

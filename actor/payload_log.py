@@ -1,0 +1,254 @@
+"""The Actor's append-only payload log: what it accepted, per round, on disk (crash recovery).
+
+File layout (all integers big-endian)::
+
+    b"TDEPLOG1"                                  8-byte magic
+    record*                                      each: u32 length, u32 CRC32(body), body
+
+A record body is a msgpack list, its first item the kind:
+
+* ``["mission", digest]``: first record, the mission's fingerprint (a log of another
+  mission is refused);
+* ``["begin", t, [active ids]]``: round ``t`` starts with these Sensors; written and
+  fsync'd *before* the plan of round ``t`` is published, so every plan a Sensor saw
+  is in the log;
+* ``["payload", t, key, bytes]``: one payload the Actor ACCEPTED in round ``t``
+  (raw bytes as received on ``key``), written at once (``os.write``: safe against
+  SIGKILL), fsync'd with the round's end;
+* ``["end", t, [row, col]]``: round ``t`` closed, the Actor moved to ``(row, col)``; fsync'd.
+
+A torn or garbled tail (short length, short body, CRC mismatch, undecodable body) is
+detected on reading: everything from the first bad record on is skipped (counted in
+``skipped_bytes``, logged) and, when the log is reopened for appending, cut off.
+Pure file I/O: no transport, no node logic. Errors are :class:`PayloadLogError`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import struct
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import msgpack
+
+from common.errors import TdeError
+
+log = logging.getLogger("tde.actor.log")
+
+MAGIC = b"TDEPLOG1"
+_FRAME = struct.Struct(">II")
+MAX_RECORD = 1 << 20  # bytes; a length above this is garbage, not a record
+
+
+class PayloadLogError(TdeError, ValueError):
+    """The payload log cannot be used (not a log, another mission, unwritable)."""
+
+
+@dataclass(frozen=True)
+class LogRecord:
+    """One decoded record (fields not used by its kind are left at their defaults)."""
+
+    kind: str  # "begin" | "payload" | "end"
+    t: int
+    active: tuple[int, ...] = ()
+    key: str = ""
+    payload: bytes = b""
+    position: tuple[int, int] | None = None
+
+
+@dataclass(frozen=True)
+class LogContents:
+    """Everything valid in a log, and how many trailing bytes were skipped as torn/garbled."""
+
+    digest: str | None
+    records: tuple[LogRecord, ...]
+    valid_bytes: int
+    skipped_bytes: int
+
+
+def mission_digest(*parts: Any) -> str:
+    """A short fingerprint of whatever identifies a mission (its repr, hashed)."""
+    return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
+
+
+def frame(body: list[Any]) -> bytes:
+    """Length + CRC32 framing of one record body."""
+    data = msgpack.packb(body, use_bin_type=True)
+    return _FRAME.pack(len(data), zlib.crc32(data)) + data
+
+
+def _record(body: Any) -> LogRecord | str | None:
+    """A decoded record, the digest string of a mission record, or None if malformed."""
+    if not isinstance(body, list) or not body or not isinstance(body[0], str):
+        return None
+    kind, rest = body[0], body[1:]
+    try:
+        if kind == "mission" and len(rest) == 1 and isinstance(rest[0], str):
+            return rest[0]
+        if kind == "begin" and len(rest) == 2:
+            return LogRecord("begin", int(rest[0]), active=tuple(int(s) for s in rest[1]))
+        if kind == "payload" and len(rest) == 3 and isinstance(rest[2], bytes):
+            return LogRecord("payload", int(rest[0]), key=str(rest[1]), payload=rest[2])
+        if kind == "end" and len(rest) == 2 and len(rest[1]) == 2:
+            return LogRecord("end", int(rest[0]), position=(int(rest[1][0]), int(rest[1][1])))
+    except (TypeError, ValueError):
+        return None
+    return None
+
+
+def parse_log(data: bytes, source: str = "<bytes>") -> LogContents:
+    """Decode a whole log image; stops at the first torn or garbled record."""
+    if not data.startswith(MAGIC):
+        raise PayloadLogError(f"{source}: not a tde payload log (bad magic {data[:8]!r})")
+    pos, digest, records = len(MAGIC), None, []
+    while pos < len(data):
+        rec = _next(data, pos)
+        if rec is None:
+            break
+        item, end = rec
+        if isinstance(item, str):
+            if digest is not None:
+                break  # a second mission record: garbage
+            digest = item
+        else:
+            records.append(item)
+        pos = end
+    skipped = len(data) - pos
+    if skipped:
+        log.warning("%s: torn or garbled tail skipped (%d bytes after byte %d)",
+                    source, skipped, pos)
+    return LogContents(digest, tuple(records), pos, skipped)
+
+
+def _next(data: bytes, pos: int) -> tuple[LogRecord | str, int] | None:
+    if pos + _FRAME.size > len(data):
+        return None
+    length, crc = _FRAME.unpack_from(data, pos)
+    start, end = pos + _FRAME.size, pos + _FRAME.size + length
+    if length > MAX_RECORD or end > len(data):
+        return None
+    body = data[start:end]
+    if zlib.crc32(body) != crc:
+        return None
+    try:
+        item = _record(msgpack.unpackb(body, raw=False, strict_map_key=True))
+    except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError):
+        return None
+    return (item, end) if item is not None else None
+
+
+def read_log(path: str | Path) -> LogContents:
+    """Read a log file (typed error if it is unreadable or not a log)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise PayloadLogError(f"{path}: cannot read the payload log: {e}") from e
+    return parse_log(data, str(path))
+
+
+class PayloadLog:
+    """An open log, appending. Use :meth:`open`; every method may raise PayloadLogError."""
+
+    def __init__(self, fd: int, path: Path, fsync: Callable[[int], None]) -> None:
+        self._fd, self.path, self._fsync = fd, path, fsync
+        self.fsyncs = 0
+
+    @classmethod
+    def open(cls, path: str | Path, digest: str, *,
+             fsync: Callable[[int], None] = os.fsync) -> tuple[PayloadLog, LogContents]:
+        """Open (creating it if absent) and return the log with what it already holds.
+
+        An existing log's torn tail is cut off; a log of another mission (``digest``
+        differs) is refused.
+        """
+        path = Path(path)
+        contents = read_log(path) if path.exists() and path.stat().st_size else None
+        if contents is not None and contents.digest not in (None, digest):
+            raise PayloadLogError(f"{path}: the payload log is of another mission "
+                                  f"(digest {contents.digest}, this mission {digest})")
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise PayloadLogError(f"{path}: cannot open the payload log: {e}") from e
+        plog = cls(fd, path, fsync)
+        if contents is None:
+            os.ftruncate(fd, 0)
+            plog._write(MAGIC + frame(["mission", digest]), sync=True)
+            contents = LogContents(digest, (), len(MAGIC), 0)
+        else:
+            os.ftruncate(fd, contents.valid_bytes)
+            if contents.digest is None:
+                plog._write(frame(["mission", digest]), sync=True, at=contents.valid_bytes)
+        os.lseek(fd, 0, os.SEEK_END)
+        return plog, contents
+
+    def _write(self, data: bytes, *, sync: bool, at: int | None = None) -> None:
+        try:
+            if at is not None:
+                os.lseek(self._fd, at, os.SEEK_SET)
+            view = memoryview(data)
+            while view:
+                view = view[os.write(self._fd, view):]
+            if sync:
+                self._fsync(self._fd)
+                self.fsyncs += 1
+        except OSError as e:
+            raise PayloadLogError(f"{self.path}: cannot write the payload log: {e}") from e
+
+    def begin_round(self, t: int, active: list[int], *, sync: bool = True) -> None:
+        """Round ``t`` starts with ``active`` (fsync'd: call before publishing the plan)."""
+        self._write(frame(["begin", t, list(active)]), sync=sync)
+
+    def payload(self, t: int, key: str, data: bytes) -> None:
+        """One accepted payload of round ``t`` (written now, fsync'd at the round's end)."""
+        self._write(frame(["payload", t, key, bytes(data)]), sync=False)
+
+    def end_round(self, t: int, position: tuple[int, int]) -> None:
+        """Round ``t`` closed, the Actor now at ``position`` (fsync'd)."""
+        self._write(frame(["end", t, [int(position[0]), int(position[1])]]), sync=True)
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+@dataclass(frozen=True)
+class LoggedRound:
+    """One round as the log has it; ``position`` is None if the round never closed."""
+
+    t: int
+    active: tuple[int, ...]
+    payloads: tuple[tuple[str, bytes], ...]
+    position: tuple[int, int] | None
+
+
+def logged_rounds(contents: LogContents) -> list[LoggedRound]:
+    """Group records into rounds; the last may be open (begun, not ended).
+
+    Raises PayloadLogError if the records are out of order (a log not written by tde).
+    """
+    out: list[LoggedRound] = []
+    cur: dict[str, Any] | None = None
+    for rec in contents.records:
+        if rec.kind == "begin":
+            expected = out[-1].t + 1 if out else 0
+            if cur is not None or rec.t != expected:
+                raise PayloadLogError(f"payload log: round {rec.t} begins out of order")
+            cur = {"t": rec.t, "active": rec.active, "payloads": []}
+        elif cur is None or rec.t != cur["t"]:
+            raise PayloadLogError(f"payload log: {rec.kind} record of round {rec.t} outside it")
+        elif rec.kind == "payload":
+            cur["payloads"].append((rec.key, rec.payload))
+        else:
+            out.append(LoggedRound(cur["t"], cur["active"], tuple(cur["payloads"]), rec.position))
+            cur = None
+    if cur is not None:
+        out.append(LoggedRound(cur["t"], cur["active"], tuple(cur["payloads"]), None))
+    return out

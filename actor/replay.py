@@ -1,0 +1,185 @@
+"""Crash recovery of the Actor: replay its payload log through the node logic.
+
+A restarted Actor (``tde actor --log FILE`` with an existing log) re-runs every
+closed round of the log exactly as the live loop ran it: ``plan(t, active)`` with
+the logged active Sensors, ``receive`` of each logged payload in the logged order,
+``close_round``, ``advance``, ``observe`` (the Actor's own observations are
+re-derived from the mission map at the recomputed positions). The node logic is
+deterministic, so the state after the replay is the state before the crash; the
+position logged at each round's end is checked against the replayed one
+(:class:`ReplayError` if they differ: the log is not of this mission or this code).
+
+A round that was begun but not closed (the crash came while waiting for payloads)
+is resumed live: its plan is recomputed and published again, its logged payloads are
+taken as already accepted, and the Actor waits for the others. A Sensor that had
+answered that plan ignores it the second time (it has done that round); if its
+payload reached the Actor but not the log, the round waits for it until the deadline.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from actor.node import Verdict
+from actor.payload_log import (
+    LogContents,
+    LoggedRound,
+    PayloadLog,
+    PayloadLogError,
+    logged_rounds,
+    mission_digest,
+)
+from common.bus import Message
+from sim.episode import RoundRecord
+
+if TYPE_CHECKING:
+    from actor.runtime import ActorRuntime, RoundTiming
+    from common.mission import Mission
+
+log = logging.getLogger("tde.actor")
+
+
+class ReplayError(PayloadLogError):
+    """The payload log does not replay to the state it records."""
+
+
+def digest_of(mission: Mission) -> str:
+    """The fingerprint a log must carry to be replayed for ``mission``."""
+    return mission_digest(mission.run_params(), mission.method, mission.direction,
+                          mission.sensor_ids, sorted(mission.sensor_starts().items()),
+                          mission.grid.shape, mission.grid.values.tobytes())
+
+
+def open_payload_log(path: str | Path, mission: Mission
+                     ) -> tuple[PayloadLog, list[LoggedRound], LogContents]:
+    """Open (or create) the Actor's log for ``mission``; the rounds it already holds."""
+    plog, contents = PayloadLog.open(path, digest_of(mission))
+    try:
+        rounds = logged_rounds(contents)
+    except PayloadLogError:
+        plog.close()
+        raise
+    if rounds:
+        log.warning("actor: recovering %d logged rounds (%d payloads) from %s%s", len(rounds),
+                    sum(len(r.payloads) for r in rounds), path,
+                    f"; {contents.skipped_bytes} torn bytes skipped"
+                    if contents.skipped_bytes else "")
+    return plog, rounds, contents
+
+
+def _feed(rt: ActorRuntime, lr: LoggedRound) -> dict[int, float]:
+    """Hand a logged round's payloads to the node logic; every one must be ACCEPTED again."""
+    arrivals = {}
+    rt.replaying = True
+    try:
+        for key, data in lr.payloads:
+            sid, verdict = rt.take(Message(key, data))
+            if verdict is not Verdict.ACCEPTED or sid is None:
+                raise ReplayError(f"payload log: round {lr.t} payload on {key!r} replays as "
+                                  f"{verdict.value if verdict else 'unhandled'}")
+            arrivals[sid] = 0.0
+    finally:
+        rt.replaying = False
+    return arrivals
+
+
+def replay_rounds(rt: ActorRuntime, rounds_log: list[LoggedRound], records: list[RoundRecord]
+                  ) -> tuple[int, LoggedRound | None, set[int]]:
+    """Re-run the closed rounds; (next round, the open round or None, last active set)."""
+    from actor.runtime import RoundTiming
+
+    logic, started = rt.logic, time.perf_counter()
+    last_active: set[int] = set(rt.ids) - set(rt.missing_at_start)
+    closed = [r for r in rounds_log if r.position is not None]
+    for lr in closed:
+        records.append(RoundRecord(lr.t, logic.position, (), dict(logic.sensor_positions)))
+        plan = logic.plan(lr.t, list(lr.active))
+        records[-1].path = plan.path
+        if lr.active:
+            rt.count_downlink(plan.encode(), len(lr.active))
+            timing = RoundTiming(t=lr.t, active=list(lr.active), plan_s=0.0, wait_s=0.0,
+                                 replayed=True)
+            timing.arrivals = _feed(rt, lr)
+            rt._close_round(lr.t)
+            rt.timing.append(timing)
+        if lr.t <= rt.params.T:
+            last_active = set(lr.active)
+        logic.observe(*rt.world.actor_observation(logic.advance()))
+        if logic.position != lr.position:
+            raise ReplayError(f"payload log: round {lr.t} replays to {logic.position}, "
+                              f"the log says {lr.position}")
+    open_round = rounds_log[-1] if rounds_log and rounds_log[-1].position is None else None
+    rt.recovery = {
+        "replayed_rounds": len(closed),
+        "replayed_payloads": sum(len(r.payloads) for r in closed),
+        "open_round": open_round.t if open_round else None,
+        "open_round_payloads": len(open_round.payloads) if open_round else 0,
+        "replay_s": time.perf_counter() - started,
+    }
+    log.warning("actor: replayed %d rounds in %.2f s; resuming at round %d", len(closed),
+                rt.recovery["replay_s"], len(closed))
+    return len(closed), open_round, last_active
+
+
+def resume_open_round(rt: ActorRuntime, lr: LoggedRound, timing: RoundTiming) -> None:
+    """Take the open round's logged payloads as accepted before waiting for the others."""
+    timing.arrivals.update(_feed(rt, lr))
+
+
+def recovery_summary(contents: LogContents | None) -> dict[str, Any]:
+    """What the log held when it was opened (for the summary)."""
+    if contents is None:
+        return {}
+    return {"log_records": len(contents.records), "skipped_bytes": contents.skipped_bytes}
+
+
+class CrashingLog:
+    """Fault injection: a :class:`PayloadLog` that SIGKILLs its own process at a set point.
+
+    ``point`` is ``"begin"`` (round ``t``'s begin record is fsync'd, its plan not yet
+    published: nothing is in flight, so the restarted Actor's mission is the
+    uninterrupted one) or ``"payload"`` (right after the first accepted payload of
+    round ``t`` is written: the other Sensors' payloads of that round may be lost).
+    Set by ``tde actor`` from ``TDE_FAULT_ACTOR_CRASH=point:t`` (tests only).
+    """
+
+    def __init__(self, inner: PayloadLog, point: str, t: int) -> None:
+        if point not in ("begin", "payload"):
+            raise PayloadLogError(f"TDE_FAULT_ACTOR_CRASH: unknown point {point!r}")
+        self.inner, self.point, self.t = inner, point, t
+
+    def _crash(self, point: str, t: int) -> None:
+        if (point, t) == (self.point, self.t):
+            import os
+            import signal
+
+            log.warning("actor: fault injection: SIGKILL at %s of round %d", point, t)
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    def begin_round(self, t: int, active: list[int], *, sync: bool = True) -> None:
+        self.inner.begin_round(t, active, sync=sync)
+        if active:
+            self._crash("begin", t)
+
+    def payload(self, t: int, key: str, data: bytes) -> None:
+        self.inner.payload(t, key, data)
+        self._crash("payload", t)
+
+    def end_round(self, t: int, position: tuple[int, int]) -> None:
+        self.inner.end_round(t, position)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def fault_wrapped(plog: PayloadLog, spec: str | None) -> PayloadLog | CrashingLog:
+    """``plog`` wrapped by :class:`CrashingLog` if ``spec`` (``point:t``) is set."""
+    if not spec:
+        return plog
+    point, _, t = spec.partition(":")
+    if not t.isdigit():
+        raise PayloadLogError(f"TDE_FAULT_ACTOR_CRASH: expected point:round, got {spec!r}")
+    return CrashingLog(plog, point, int(t))
