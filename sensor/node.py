@@ -149,6 +149,7 @@ class SensorNode:
         self.key = sensor_key(logic.sensor_id, prefix)
         self.plans = bus.subscribe(prefix + PLAN_KEY, capacity=64)
         self.rejected = 0
+        self.resent = 0
         self.steps: list[SensorStep] = []
         self.done = False
 
@@ -163,8 +164,14 @@ class SensorNode:
         if plan.done:
             self.done = True
             return None
-        if plan.t <= self.logic.last_round:
-            return None  # duplicate or stale round
+        if plan.t == self.logic.last_round and self.steps:
+            # the same round again (an Actor restarted mid-round re-sends its plan): send
+            # the same payload again, never a new one; the Actor drops duplicates
+            self.bus.publish(self.key, self.steps[-1].payload)
+            self.resent += 1
+            return None
+        if plan.t < self.logic.last_round:
+            return None  # stale round
         try:
             position = self.body.position()
             step = self.logic.step(plan, position, self.body.sense(position))
