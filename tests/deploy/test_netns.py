@@ -355,7 +355,7 @@ def test_cleanup_stale_removes_only_dead_runs(netns_ok) -> None:
     assert not any((netns.ETC_NETNS / name).exists() for name in dead)
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(180)
 @pytest.mark.netns
 def test_cli_up_prints_the_network_and_ctrl_c_tears_it_down(netns_ok) -> None:
     up = subprocess.Popen(

@@ -180,7 +180,10 @@ def test_a_frozen_sensor_is_dropped_within_two_seconds_and_taken_back(tmp_path) 
         actor.wait_line(lambda line: round_of(line) == 2, timeout=40)
         stopped = time.monotonic()
         os.kill(s2.p.pid, signal.SIGSTOP)
-        time.sleep(3.0)
+        # resume as soon as the Actor runs a round without it (ROUND t ACTIVE ...), so the
+        # Sensor comes back while the mission is still running, whatever the machine's load
+        actor.wait_line(lambda line: line.startswith("ROUND ") and line.split()[2] == "1",
+                        timeout=20)
         resumed = time.monotonic()
         os.kill(s2.p.pid, signal.SIGCONT)
         actor.wait_line(lambda line: line == "DONE", timeout=50)
