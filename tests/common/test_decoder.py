@@ -9,16 +9,18 @@ from reference_decoder import make_case, max_violation, objective, reference_dec
 
 from common.constraints import Abstraction, ConstraintSet
 from common.decoder import DecodeError, DecodeStatus, IncrementalDecoder, decode
-from common.solver import (
+from common.projection import (
     ActiveSet,
     BallProjection,
     Multipliers,
+    kkt_residuals,
+    project_affine,
+)
+from common.projection_newton import active_set_newton
+from common.solver import (
     SolverError,
     SolverStatus,
-    active_set_newton,
-    kkt_residuals,
     map_status,
-    project_affine,
     solve_ball_projection,
     solve_conic,
 )
