@@ -224,7 +224,14 @@ def test_forged_malformed_and_truncated_payloads_are_rejected_and_counted(tmp_pa
         rogue = ZenohBus(make_config(ZenohSettings(mode="peer", connect=(
             f"tcp/127.0.0.1:{port}",))), name="rogue")
         try:
-            time.sleep(0.5)  # let the link come up
+            # wait for a flush round trip answered by another node (the Actor): then the
+            # link is up and the Actor's subscription is known here, whatever the load
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline:
+                if rogue.flush(1.0) and set(rogue.last_flush_acks) - {"rogue"}:
+                    break
+                time.sleep(0.05)
+            assert set(rogue.last_flush_acks) - {"rogue"}, "the rogue peer never reached the Actor"
             sent_at = time.monotonic()
             for payload in (*garbage, *truncated):
                 rogue.publish("s/1", payload)
