@@ -13,12 +13,14 @@ from __future__ import annotations
 import json
 import math
 import os
+import queue
 import select
 import signal
 import statistics
 import subprocess
 import sys
 import textwrap
+import threading
 from pathlib import Path
 
 import pytest
@@ -363,12 +365,16 @@ def test_cli_up_prints_the_network_and_ctrl_c_tears_it_down(netns_ok) -> None:
          "--link", "s1:rate_kbit=64,loss_pct=2", "--relay", "s1:actor:7447"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
+    # read lines in a thread: select() on the pipe misses lines already in Python's buffer
+    q: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [q.put(x) for x in up.stdout], daemon=True).start()
     try:
         lines = []
         while not (lines and lines[-1].startswith("run:")):
-            ready, _, _ = select.select([up.stdout], [], [], 60.0)
-            assert ready, (lines, up.poll())
-            lines.append(up.stdout.readline())
+            try:
+                lines.append(q.get(timeout=60.0))
+            except queue.Empty:
+                raise AssertionError((lines, up.poll())) from None
         names = [line.split()[1] for line in lines[:3]]
         assert [line.split()[0] for line in lines[:3]] == ["hub", "actor", "s1"]
         assert set(names) <= set(netns.list_namespaces())
