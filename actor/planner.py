@@ -47,7 +47,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from common.errors import TdeError
-from common.grid import Cell
+from common.grid import Cell, finite_grid
 
 #: Relative tolerance under which two path costs count as a tie.
 TIE_RTOL = 1e-9
@@ -224,12 +224,7 @@ def _moves(connectivity: int) -> tuple[Cell, ...]:
 
 
 def _check_map(xhat: np.ndarray) -> np.ndarray:
-    x = np.asarray(xhat, dtype=np.float64)
-    if x.ndim != 2 or x.size == 0:
-        raise PlannerError(f"xhat must be a non-empty (H, W) array, got shape {x.shape}")
-    if not np.all(np.isfinite(x)):
-        raise PlannerError("xhat must be finite (found NaN or inf)")
-    return x
+    return finite_grid(xhat, "xhat", PlannerError)
 
 
 def _check_params(a: float, eps: float) -> None:

@@ -38,7 +38,7 @@ from enum import IntEnum
 import numpy as np
 
 from common.errors import TdeError
-from common.grid import Cell, window_fits
+from common.grid import Cell, finite_grid, window_fits
 from common.params import Params
 from common.weights import path_weights, task_driven_reward
 
@@ -290,12 +290,7 @@ def _check_view(view: int) -> None:
 
 
 def _check_reward_map(R: np.ndarray) -> np.ndarray:
-    R = np.asarray(R, dtype=np.float64)
-    if R.ndim != 2 or R.size == 0:
-        raise ActionSelectorError(f"reward R must be a non-empty (H, W) array, got {R.shape}")
-    if not np.all(np.isfinite(R)):
-        raise ActionSelectorError("reward R must be finite (found NaN or inf)")
-    return R
+    return finite_grid(R, "reward R", ActionSelectorError)
 
 
 def _check_mdp(r: np.ndarray, T: np.ndarray, gamma: float, tol: float) -> None:

@@ -135,3 +135,14 @@ def window_fits(center: Cell, size: tuple[int, int], shape: tuple[int, int]) -> 
 def chebyshev(a: Cell, b: Cell) -> int:
     """max(|dr|, |dc|), the distance used for neighbourhoods of radius l."""
     return max(abs(a[0] - b[0]), abs(a[1] - b[1]))
+
+
+def finite_grid(values: np.ndarray, what: str, error: type[Exception]) -> np.ndarray:
+    """``values`` as a float64 (H, W) array, or ``error`` naming ``what`` (empty, wrong
+    shape, NaN or inf)."""
+    x = np.asarray(values, dtype=np.float64)
+    if x.ndim != 2 or x.size == 0:
+        raise error(f"{what} must be a non-empty (H, W) array, got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise error(f"{what} must be finite (found NaN or inf)")
+    return x
