@@ -82,6 +82,8 @@ class ActorLogic:
         self.selection = selection
         n = map_shape[0] * map_shape[1]
         self.decoder = IncrementalDecoder(n)
+        # cells the Actor saw itself with x > eps (actor.planner, "Observed obstacles")
+        self.observed_blocked = np.zeros(map_shape, dtype=bool)
         self.position: Cell = params.start
         self.trajectory: list[Cell] = [params.start]
         self.sensor_positions: dict[int, Cell] = dict(sensor_starts or {})
@@ -98,6 +100,8 @@ class ActorLogic:
     def observe(self, cells: np.ndarray, values: np.ndarray) -> None:
         """Record the Actor's own exact observations (alpha_j x = o_j)."""
         self.decoder.observe_exact(cells, values)
+        flat = self.observed_blocked.reshape(-1)
+        flat[np.asarray(cells)] = np.asarray(values, dtype=np.float64) > self.params.eps
 
     def estimate(self) -> np.ndarray:
         """xhat*_t on the map grid, Eq. (decod_paper) over C^A_t."""
@@ -112,8 +116,9 @@ class ActorLogic:
         p = self.params
         self.round = t
         xhat = self.estimate()
+        observed = self.observed_blocked if p.avoid_observed_obstacles else None
         result = plan_path(xhat, self.position, p.goal, a=p.a, eps=p.eps,
-                           connectivity=p.connectivity)
+                           connectivity=p.connectivity, observed_blocked=observed)
         self.path = result.path or (self.position,)
         self.actions = {}
         ids = sorted(s for s in active if s in self.sensor_positions)

@@ -24,6 +24,17 @@ the path, start and goal included, must then lie in ``P_eps``, and a goal
 that cannot be reached gives ``PlanResult(path=None, cost=inf,
 reachable=False)``.
 
+Observed obstacles (a deviation from the paper, on by default)
+--------------------------------------------------------------
+Eq. (cell_cost) prices every cell outside ``P_eps`` alike, so when coarse
+abstractions make every route look blocked, a cell the Actor has *seen* to be
+an obstacle costs no more than one that merely decodes as blocked, and the
+Actor may walk into a real obstacle. ``observed_blocked`` (a boolean
+``(H, W)`` mask of cells observed exactly with ``x > eps``) puts those cells
+in a higher tier: they cost ``OBSERVED_TIER * N^2 (eps + a)``, more than any
+simple path that avoids them, so the planner crosses an observed obstacle
+only when no other route exists. With no mask the planner is the paper's.
+
 Tie-breaking (deterministic)
 ----------------------------
 Path costs equal to within a relative ``TIE_RTOL`` count as equal. Among the
@@ -51,6 +62,10 @@ from common.grid import Cell, finite_grid
 
 #: Relative tolerance under which two path costs count as a tie.
 TIE_RTOL = 1e-9
+
+#: Cost multiplier of an observed obstacle: ``OBSERVED_TIER * N^2 (eps + a)`` exceeds the
+#: ``N * N (eps + a)`` bound on a simple path through unobserved cells by a factor 2.
+OBSERVED_TIER = 2.0
 
 #: Actor moves as (d_row, d_col) (UP = row - 1); also the backtracking neighbour order.
 MOVES_4: tuple[Cell, ...] = ((-1, 0), (1, 0), (0, -1), (0, 1))
@@ -115,16 +130,21 @@ def plan_path(
     eps: float,
     connectivity: int = 4,
     allow_blocked: bool = True,
+    observed_blocked: np.ndarray | None = None,
 ) -> PlanResult:
     """Eq. (path): the path from ``start`` to ``goal`` minimising the sum of ``c_eps``.
 
     Dijkstra on the grid graph (see the module docstring for the graph, the
-    cost of a path, ``allow_blocked`` and the tie-breaking rule). Raises
-    :class:`PlannerError` (a ``ValueError``) when ``start`` or ``goal`` is off
-    the map or ``connectivity`` is not 4 or 8.
+    cost of a path, ``allow_blocked``, ``observed_blocked`` and the
+    tie-breaking rule). ``PlanResult.cost`` is always the Eq. (cell_cost) sum,
+    without the observed-obstacle tier. Raises :class:`PlannerError` (a
+    ``ValueError``) when ``start`` or ``goal`` is off the map, the mask does
+    not match the map or ``connectivity`` is not 4 or 8.
     """
     cost = cell_cost(xhat, a=a, eps=eps)
     shape = cost.shape
+    if observed_blocked is not None:
+        cost = _tiered(cost, observed_blocked, a=a, eps=eps)
     s = _check_cell(start, shape, "start")
     g = _check_cell(goal, shape, "goal")
     moves = _moves(connectivity)
@@ -140,6 +160,18 @@ def plan_path(
         return PlanResult(path=None, cost=math.inf, reachable=False)
     path = _backtrack(dist, cost.reshape(-1), src, dst, s[0] * W + s[1], gi, shape, moves)
     return PlanResult(path=path, cost=path_cost(xhat, path, a=a, eps=eps), reachable=True)
+
+
+def _tiered(cost: np.ndarray, observed_blocked: np.ndarray, *, a: float, eps: float) -> np.ndarray:
+    """``cost`` with the observed obstacles raised to ``OBSERVED_TIER * N^2 (eps + a)``."""
+    mask = np.asarray(observed_blocked)
+    if mask.shape != cost.shape or mask.dtype != bool:
+        raise PlannerError(
+            f"observed_blocked must be a boolean array of the map's shape {cost.shape}, "
+            f"got {mask.dtype} {mask.shape}"
+        )
+    n = cost.size
+    return np.where(mask, OBSERVED_TIER * n * n * (eps + a), cost)
 
 
 # -- graph building -----------------------------------------------------------

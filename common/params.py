@@ -64,6 +64,10 @@ class Params:
     max_actor_steps: int = 1000
     # Transmit the variance V (False: the AS baseline / Scenario 2, n_m halved).
     transmit_variance: bool = True
+    # Deviation from Eq. (cell_cost), on by default: the planner crosses a cell the Actor
+    # has itself observed to be an obstacle only when no other route exists
+    # (actor.planner, "Observed obstacles"). False gives the paper's planner exactly.
+    avoid_observed_obstacles: bool = True
 
     def __post_init__(self) -> None:
         _check(self)
@@ -121,7 +125,7 @@ def load_params(path: str | Path, *, table: str = "params") -> Params:
 
 _INT_FIELDS = {"n_m", "n_a", "actor_view", "sensor_view", "T", "ell", "connectivity",
                "max_actor_steps"}
-_BOOL_FIELDS = {"transmit_variance"}
+_BOOL_FIELDS = {"transmit_variance", "avoid_observed_obstacles"}
 _CELL_FIELDS = {"start", "goal"}
 
 

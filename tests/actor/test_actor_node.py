@@ -50,3 +50,24 @@ def test_position_follows_header_and_action() -> None:
 
     dr, dc = SensorAction(action).delta
     assert a.sensor_positions[1] == (6 + dr, 7 + dc)
+
+
+def test_plan_avoids_an_obstacle_the_actor_saw_when_everything_looks_blocked() -> None:
+    """A coarse mean 0.75 > eps over the whole 7 x 7 map makes every route look blocked;
+    the Actor has seen (0, 1) is a real obstacle and (1, 0) free."""
+    base = Params(start=(0, 0), goal=(0, 6), T=5, actor_view=3)
+    for avoid, second in ((True, (1, 0)), (False, (0, 1))):
+        p = base.replace(avoid_observed_obstacles=avoid)
+        fmt = PayloadFormat.from_params(p)
+        a = ActorLogic(params=p, codebook=CB, fmt=fmt, map_shape=(7, 7), selection=None,
+                       sensor_starts={1: (3, 3)})
+        a.observe(np.array([0, 1, 7, 8]), np.array([0.0, 1.0, 0.0, 0.0]))
+        assert a.observed_blocked.sum() == 1 and a.observed_blocked[0, 1]
+        a.plan(0, [1])
+        msg = SensorMessage(sensor_id=1, t=0, position=(3, 3), theta=10,
+                            mean=np.full(1, 0.75), variance=np.full(1, 0.1))
+        assert a.receive("s/1", encode_message(msg, CB, fmt)) is Verdict.ACCEPTED
+        a.close_round()
+        assert a.estimate()[0, 2] > p.eps  # the straight route looks blocked too
+        a.plan(1, [1])
+        assert a.path[1] == second, (avoid, a.path)

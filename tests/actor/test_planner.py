@@ -241,3 +241,82 @@ def test_256x256_is_fast() -> None:
     elapsed = time.perf_counter() - t0
     assert_valid_path(res, (0, 0), (255, 255), x.shape, 4)
     assert elapsed < 5.0, f"256x256 planning took {elapsed:.2f} s"
+
+
+# -- observed obstacles (the documented deviation) ------------------------------------
+
+# Column 1 decodes as blocked everywhere; only (0, 1) was seen by the Actor.
+WALL = np.array([[0.0, 1.0, 0.0], [0.0, 0.75, 0.0], [0.0, 0.75, 0.0]])
+SEEN = np.array([[False, True, False], [False, False, False], [False, False, False]])
+
+
+def test_observed_obstacle_is_avoided_when_another_route_exists_by_hand() -> None:
+    # N = 9, a = 0.125, eps = 0.5: a blocked cell costs 9 * 0.625 = 5.625.
+    # Paper: straight through (0,1): 0.125 + 5.625 + 0.125 = 5.875.
+    paper = plan_path(WALL, (0, 0), (0, 2), a=0.125, eps=0.5)
+    assert paper.path == ((0, 0), (0, 1), (0, 2))
+    assert paper.cost == 5.875
+    # Observed tier: (0,1) costs 2 * 81 * 0.625 = 101.25, so the detour through the
+    # unobserved (1,1) wins: 4 * 0.125 + 5.625 = 6.125, which is the reported cost.
+    res = plan_path(WALL, (0, 0), (0, 2), a=0.125, eps=0.5, observed_blocked=SEEN)
+    assert res.path == ((0, 0), (1, 0), (1, 1), (1, 2), (0, 2))
+    assert res.cost == 6.125 == path_cost(WALL, res.path, a=0.125, eps=0.5)
+
+
+def test_observed_obstacle_is_crossed_when_it_is_the_only_route() -> None:
+    seen = np.ones((1, 3), dtype=bool)
+    seen[0, 0] = seen[0, 2] = False
+    x = np.array([[0.0, 1.0, 0.0]])
+    res = plan_path(x, (0, 0), (0, 2), a=0.125, eps=0.5, observed_blocked=seen)
+    assert res.reachable and res.path == ((0, 0), (0, 1), (0, 2))
+    blocked = plan_path(x, (0, 0), (0, 2), a=0.125, eps=0.5, allow_blocked=False,
+                        observed_blocked=seen)
+    assert not blocked.reachable
+
+
+def test_observed_mask_must_match_the_map() -> None:
+    with pytest.raises(PlannerError, match="observed_blocked"):
+        plan_path(WALL, (0, 0), (0, 2), a=0.125, eps=0.5, observed_blocked=SEEN[:2])
+    with pytest.raises(PlannerError, match="observed_blocked"):
+        plan_path(WALL, (0, 0), (0, 2), a=0.125, eps=0.5, observed_blocked=SEEN.astype(int))
+
+
+def lexicographic_reference(x, seen, start, goal, *, a, eps, connectivity):
+    """Slow reference: Bellman-Ford on (observed obstacles crossed, cost, cells) triples."""
+    H, W = x.shape
+    n = H * W
+    cost = {(r, c): (float(x[r, c]) + a if x[r, c] <= eps else n * (eps + a))
+            for r in range(H) for c in range(W)}
+    best = {start: (int(seen[start]), cost[start], 1)}
+    for _ in range(n):
+        changed = False
+        for (r, c), (o, d, k) in list(best.items()):
+            for dr, dc in moves(connectivity):
+                q = (r + dr, c + dc)
+                if q in cost:
+                    cand = (o + int(seen[q]), d + cost[q], k + 1)
+                    if cand < best.get(q, (math.inf, math.inf, 0)):
+                        best[q] = cand
+                        changed = True
+        if not changed:
+            break
+    return best[goal]
+
+
+@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("connectivity", [4, 8])
+def test_observed_tier_is_lexicographic_on_random_maps(seed: int, connectivity: int) -> None:
+    """Fewest observed obstacles first, then Eq. (cell_cost), then fewest cells."""
+    rng = np.random.default_rng(500 + seed)
+    H, W = rng.integers(2, 8, size=2)
+    x = rng.choice([0.0, 0.25, 0.5, 1.0], size=(H, W), p=[0.3, 0.2, 0.2, 0.3])
+    seen = (x > 0.5) & (rng.random((H, W)) < 0.6)
+    start = (int(rng.integers(H)), int(rng.integers(W)))
+    goal = (int(rng.integers(H)), int(rng.integers(W)))
+    res = plan_path(x, start, goal, a=0.25, eps=0.5, connectivity=connectivity,
+                    observed_blocked=seen)
+    assert_valid_path(res, start, goal, x.shape, connectivity)
+    crossed = sum(int(seen[p]) for p in res.path)
+    ref = lexicographic_reference(x, seen, start, goal, a=0.25, eps=0.5,
+                                  connectivity=connectivity)
+    assert (crossed, res.cost, len(res.path)) == ref
