@@ -161,15 +161,9 @@ def install_stop(args: argparse.Namespace) -> threading.Event:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     if getattr(args, "exit_with_parent", False):
-        parent = os.getppid()
+        from common.lifecycle import watch_parent
 
-        def watch() -> None:
-            while not stop.wait(0.5):
-                if os.getppid() != parent:
-                    log.warning("parent process %d is gone; stopping", parent)
-                    stop.set()
-
-        threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+        watch_parent(stop, log)
     return stop
 
 

@@ -111,7 +111,7 @@ class Launch:
         for sid in self.sensor_ids:
             r, c = starts[sid]
             extra = ["--map-shape", f"{shape[0]},{shape[1]}", "--home-cell", f"{r},{c}",
-                     "--cell-size", str(cfg.cell_size_m)]
+                     "--cell-size", str(cfg.cell_size_m), "--exit-with-parent"]
             extra += ["--lockstep"] if cfg.lockstep else ["--speedup", str(cfg.speedup)]
             log_path = self.workdir / "logs" / f"vehicle{sid}.log"
             log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -267,6 +267,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, default=1800.0,
                    help="seconds before every process is stopped (default 1800)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--log", type=Path, metavar="FILE",
+                   help="the Actor's payload log (tde actor --log): replayed if FILE exists")
 
 
 def _ints(text: str) -> list[int]:
@@ -288,6 +290,8 @@ def run(args: argparse.Namespace) -> int:
         actor_args += ["--figures"]
         if args.snapshot:
             actor_args += ["--snapshot", ",".join(map(str, args.snapshot))]
+    if args.log is not None:
+        actor_args += ["--log", str(args.log.resolve())]
     launch = Launch(mission_args=mission_argv(args), workdir=workdir,
                     sensor_ids=mission.sensor_ids, actor_args=actor_args)
     try:

@@ -62,6 +62,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="TOML file with a [vehicle] table")
     p.add_argument("--signing-key-file", type=Path, help="file holding the signing key")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help="stop when the parent process is gone (tde launch sets it)")
     for name, (kind, default, text) in SETTINGS.items():
         flag = "--" + name.replace("_", "-")
         if kind == "bool":
@@ -154,6 +156,10 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
+    if args.exit_with_parent:
+        from common.lifecycle import watch_parent
+
+        watch_parent(stop, logging.getLogger("tde.vehicle"))
     try:
         print("READY", f"sysid={config.sysid}", *vehicle.endpoints, flush=True)
         mode = "lockstep" if config.lockstep else f"speed-up {settings['speedup']:g}"

@@ -481,3 +481,56 @@ def test_a_frozen_sensor_is_dropped_and_a_hung_launch_is_killed_at_its_timeout(t
     assert "did not finish within --timeout" in (tmp_path / "launch.log").read_text()
     s = json.loads((out / "summary.json").read_text())
     assert (1, "left") in [(e["sensor"], e["event"]) for e in s["runtime"]["membership"]]
+
+
+def descendants(pid: int) -> set[int]:
+    """Every live process below ``pid`` (children, grandchildren, ...), from /proc."""
+    parent_of: dict[int, int] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            with contextlib.suppress(OSError, ValueError, IndexError):
+                stat = (d / "stat").read_text()
+                parent_of[int(d.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    found, frontier = set(), {pid}
+    while frontier:
+        frontier = {c for c, p in parent_of.items() if p in frontier} - found
+        found |= frontier
+    return found
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.system
+@pytest.mark.zenoh
+@pytest.mark.timeout(150)
+def test_a_sigkilled_launcher_leaves_no_actor_sensor_or_vehicle_behind(tmp_path) -> None:
+    """The children watch their parent (--exit-with-parent), vehicles included; --log
+    reaches the Actor, whose payload log holds the rounds so far."""
+    out = tmp_path / "run"
+    plog = tmp_path / "payload.log"
+    with cleanup() as procs:
+        la = launch(tmp_path, "--sensors", "2", "--vehicles", "--set", "T=500",
+                    "--out", str(out), "--log", str(plog))
+        procs.append(la)
+        deadline = time.monotonic() + 90
+        while "launch: round 2 " not in (tmp_path / "launch.log").read_text():
+            assert time.monotonic() < deadline and la.p.poll() is None
+            time.sleep(0.1)
+        children = descendants(la.p.pid)
+        commands = [Path(f"/proc/{c}/cmdline").read_bytes() for c in children if alive(c)]
+        assert sum(b"sim.vehicle.cli" in c for c in commands) == 2, commands
+        assert sum(b"runtime_cli\x00sensor" in c for c in commands) == 2, commands
+        assert sum(b"runtime_cli\x00actor" in c for c in commands) == 1, commands
+        la.p.send_signal(signal.SIGKILL)
+        la.p.wait(10)
+        deadline = time.monotonic() + 20
+        while (left := [c for c in children if alive(c)]) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert left == [], [Path(f"/proc/{c}/cmdline").read_bytes() for c in left]
+    assert plog.stat().st_size > 0
