@@ -14,6 +14,7 @@ import json
 import os
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -534,3 +535,49 @@ def test_a_sigkilled_launcher_leaves_no_actor_sensor_or_vehicle_behind(tmp_path)
             time.sleep(0.2)
         assert left == [], [Path(f"/proc/{c}/cmdline").read_bytes() for c in left]
     assert plog.stat().st_size > 0
+
+
+@pytest.mark.system
+@pytest.mark.zenoh
+@pytest.mark.timeout(150)
+def test_actor_and_sensors_as_clients_behind_a_router_equal_run_episode(tmp_path) -> None:
+    """docs/runtime.md's router topology: a Python Zenoh router (deploy/router.json5),
+    the Actor and two Sensors in client mode connected only to it. The mission is the
+    in-process episode: same path, cost, steps and bits."""
+    from common.mission import load_mission
+    from common.zenoh_config import free_tcp_port
+
+    args = mission_file(tmp_path, "[mission]\nsensors = 2\nseed = 4\nround_deadline_s = 30\n"
+                                  "[params]\nT = 6\n")
+    port = free_tcp_port()
+    router_ep = f"tcp/127.0.0.1:{port}"
+    client = ["--mode", "client", "--connect", router_ep]
+    with cleanup() as procs:
+        router = Proc([str(ROOT / "deploy" / "router.json5"), "--listen", router_ep],
+                      tmp_path / "router.log", module="common.zenoh_bus")
+        procs.append(router)
+        deadline = time.monotonic() + 30
+        while True:  # the router is up once its port accepts connections
+            with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), 1):
+                break
+            assert router.p.poll() is None, (tmp_path / "router.log").read_text()
+            assert time.monotonic() < deadline, "the router never listened"
+            time.sleep(0.1)
+        actor = Proc(["actor", *args, *client, "--ready-lines", "--no-baseline", "--json",
+                      "--out", str(tmp_path / "actor")], tmp_path / "actor.log")
+        procs.append(actor)
+        actor.wait_line(lambda line: line.startswith("READY"))
+        sensors = [Proc(["sensor", "--id", str(sid), *args, *client, "--ready-lines"],
+                        tmp_path / f"sensor{sid}.log") for sid in (1, 2)]
+        procs.extend(sensors)
+        actor.wait_line(lambda line: line == "DONE", timeout=120)
+        assert actor.wait() == 0 and all(s.wait() == 0 for s in sensors)
+    s = json.loads((tmp_path / "actor" / "summary.json").read_text())
+    mission = load_mission(Path(args[args.index("--config") + 1]))
+    starts = mission.sensor_starts()
+    ref = run_episode(mission.grid, mission.params, method(mission.method),
+                      [starts[sid] for sid in mission.sensor_ids])
+    assert s["actor_path"] == [list(c) for c in ref.actor_path]
+    assert s["cost"] == ref.cost and s["steps"] == ref.steps
+    assert s["bits_total"] == ref.bits_total
+    assert s["verdicts"]["accepted"] == 2 * 7
