@@ -20,23 +20,28 @@ tests). Protocol, round ``t`` (the simulator's loop, plus membership and a deadl
    Sensor's token to go: a Sensor flushes before it closes, so its last payload is in.
 
 Downlink bytes count one copy of each plan per active Sensor (as the
-simulator does); Zenoh-level bytes add the framing given by ``framing``.
+simulator does); Zenoh-level bytes add the framing given by ``framing``. The
+result and the summary are built in :mod:`actor.runtime_report`, which also holds
+:class:`RoundTiming` and :class:`ActorRun` (importable from here as before).
 """
 
 from __future__ import annotations
 
 import logging
-import statistics
 import threading
 import time
-from collections import Counter
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from actor.node import ActorLogic, Verdict
 from actor.payload_log import LoggedRound, PayloadLog
-from actor.planner import path_cost
+from actor.runtime_report import (
+    ActorRun,
+    RoundTiming,
+    UplinkCounts,
+    episode_result,
+    runtime_extras,
+)
 from common.bus import Bus, Message
 from common.codebook import default_codebook
 from common.codec import PayloadFormat
@@ -49,7 +54,7 @@ from common.messages import (
     sensor_id_from_key,
 )
 from common.mission import Mission
-from sim.episode import EpisodeResult, RoundRecord
+from sim.episode import RoundRecord
 from sim.world import World
 
 log = logging.getLogger("tde.actor")
@@ -58,44 +63,6 @@ ACTOR_PRESENCE_KEY = f"{PRESENCE_PREFIX}/a"
 SENSOR_PRESENCE_EXPR = f"{PRESENCE_PREFIX}/{SENSOR_KEY_PREFIX}/*"
 
 Framing = Callable[[str, int], int]
-
-
-@dataclass
-class RoundTiming:
-    """Wall times of one communicating round (seconds; arrivals after the plan's publication)."""
-
-    t: int
-    active: list[int]
-    plan_s: float
-    wait_s: float
-    published_at: float = 0.0  # time.monotonic() (system-wide on Linux)
-    arrivals: dict[int, float] = field(default_factory=dict)
-    deadline_hit: bool = False
-    replayed: bool = False  # rebuilt from the payload log after a restart (no wall times)
-    dropped: dict[int, float] = field(default_factory=dict)  # Sensor -> monotonic time dropped
-
-
-@dataclass
-class ActorRun:
-    """Everything a run produced: the episode result, the summary, the per-round timings."""
-
-    result: EpisodeResult
-    summary: dict[str, Any]
-    timing: list[RoundTiming]
-
-
-@dataclass
-class _Uplink:
-    """Counters of everything that came in on ``s/*`` (any verdict)."""
-
-    received_bits: Counter = field(default_factory=Counter)
-    framing_bytes: int = 0
-    messages: int = 0
-    payload_bytes: int = 0
-    unknown_sender: int = 0
-    receive_errors: int = 0
-    late_after_end: int = 0
-    round_bits: dict[int, dict[int, int]] = field(default_factory=dict)
 
 
 class ActorRuntime:
@@ -127,7 +94,7 @@ class ActorRuntime:
             selection=self.method.selection, sensor_starts=dict(self.starts),
         )
         self.uplink = bus.subscribe(f"{SENSOR_KEY_PREFIX}/*", capacity=mission.inbox_capacity)
-        self.up = _Uplink()
+        self.up = UplinkCounts()
         self.timing: list[RoundTiming] = []
         self.membership: list[dict[str, Any]] = []
         self.missing_at_start: list[int] = []
@@ -333,83 +300,6 @@ class ActorRuntime:
         self.progress({"t": t, "active": len(active), "accepted": accepted,
                        "actor": list(self.logic.position), "at_goal": self.logic.at_goal})
 
-    # -- results ------------------------------------------------------------------
-    def result(self, steps: int, rounds: list[RoundRecord], record: bool) -> EpisodeResult:
-        logic, p = self.logic, self.params
-        stats = logic.stats
-        return EpisodeResult(
-            method=self.method.name, goal=p.goal, reached_goal=logic.at_goal,
-            cost=path_cost(self.grid.values, logic.trajectory, a=p.a, eps=p.eps),
-            steps=steps, actor_path=list(logic.trajectory),
-            bits_per_sensor={s: int(stats.body_bits[s]) for s in self.ids},
-            sensor_trajectories={s: list(tr) or [self.starts[s]]
-                                 for s, tr in self.trajectories.items()},
-            sensor_starts=dict(self.starts), thetas={s: list(v) for s, v in self.thetas.items()},
-            uplink_bytes=int(sum(stats.payload_bytes.values())),
-            downlink_bytes=self.downlink[0],
-            rejected=sum(v for k, v in stats.verdicts.items() if k is not Verdict.ACCEPTED),
-            rounds=rounds,
-            estimate=logic.estimate() if record else None,
-            uncertainty=logic.uncertainty() if record else None,
-        )
-
-    def extras(self, span: float) -> dict[str, Any]:
-        """The runtime's additions to the `tde sim` summary."""
-        up, dl = self.up, self.downlink
-        verdicts = {v.value: int(self.logic.stats.verdicts[v]) for v in Verdict}
-        framed = self.framing is not None
-        wire = {
-            "uplink_messages": up.messages, "uplink_payload_bytes": up.payload_bytes,
-            "uplink_payload_bits": 8 * up.payload_bytes,
-            "uplink_framing_bytes": up.framing_bytes if framed else None,
-            "uplink_zenoh_bytes": up.payload_bytes + up.framing_bytes if framed else None,
-            "downlink_messages": dl[2], "downlink_payload_bytes": dl[0],
-            "downlink_framing_bytes": dl[1] if framed else None,
-            "downlink_zenoh_bytes": dl[0] + dl[1] if framed else None,
-        }
-        spans = [r.wait_s for r in self.timing if not r.replayed]
-        return {
-            "verdicts": verdicts,
-            "wire": wire,
-            "links": {str(s): self._link_use(s, span) for s in self.ids},
-            "runtime": {
-                "rounds_communicated": len(self.timing),
-                "deadline_misses": sum(r.deadline_hit for r in self.timing),
-                "round_deadline_s": self.mission.round_deadline_s,
-                "round_wait_ms_median": 1e3 * statistics.median(spans) if spans else None,
-                "communication_s": span,
-                "missing_at_start": self.missing_at_start,
-                "membership": self.membership,
-                "unknown_sender": up.unknown_sender,
-                "receive_errors": up.receive_errors,
-                "late_after_end": up.late_after_end,
-                "inbox_dropped": self.uplink.dropped,
-                "interrupted": self.stop.is_set(),
-                "recovery": self.recovery,
-            },
-        }
-
-    def _link_use(self, sid: int, span: float) -> dict[str, Any]:
-        cfg = self.mission.link_of(sid)
-        received = int(self.up.received_bits[sid])
-        out: dict[str, Any] = {
-            "budget": asdict(cfg) if cfg.throttled else None,
-            "received_bits": received,
-            "accepted_bits": 8 * int(self.logic.stats.payload_bytes[sid]),
-            "accepted_messages": int(self.logic.stats.messages[sid]),
-            "rate_utilisation": None, "round_utilisation_mean": None,
-            "round_utilisation_max": None,
-        }
-        if cfg.rate_bps is not None and span > 0:
-            out["rate_utilisation"] = received / (cfg.rate_bps * span)
-        if cfg.bits_per_round is not None and self.timing:
-            use = [self.up.round_bits.get(r.t, {}).get(sid, 0) / cfg.bits_per_round
-                   for r in self.timing if sid in r.active]
-            if use:
-                out["round_utilisation_mean"] = statistics.fmean(use)
-                out["round_utilisation_max"] = max(use)
-        return out
-
 
 def run_actor(mission: Mission, bus: Bus, *, stop: threading.Event | None = None,
               progress: Callable[[dict[str, Any]], None] | None = None,
@@ -431,13 +321,13 @@ def run_actor(mission: Mission, bus: Bus, *, stop: threading.Event | None = None
                       payload_log=payload_log, recovered=recovered)
     bus.declare_token(ACTOR_PRESENCE_KEY)
     steps, rounds, span = rt.run()
-    res = rt.result(steps, rounds, record)
+    res = episode_result(rt, steps, rounds, record)
     p = mission.params
     base_cost = run_episode(rt.grid, p, method("uninformed")).cost if baseline else None
     summary = {
         **res.summary(), "uninformed_cost": base_cost,
         "cost_ratio": res.cost / base_cost if base_cost else None, "seed": mission.seed,
         "map": rt.grid.source, "start": list(p.start), "goal": list(p.goal),
-        **rt.extras(span),
+        **runtime_extras(rt, span),
     }
     return ActorRun(result=res, summary=summary, timing=rt.timing)

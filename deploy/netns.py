@@ -13,12 +13,13 @@ namespace, so parallel runs never collide. ``/etc/netns/<namespace>/hosts`` (whi
 ``ip netns exec`` mounts over ``/etc/hosts``) maps every host name and ``hub`` to its
 address, so processes dial ``tls/actor:7447`` as they would in compose.
 
-Link emulation per robot (:class:`LinkSpec`):
+Link emulation per robot (:class:`LinkSpec`; the tc, iptables and relay pieces are in
+``deploy/netns_shaping.py``):
 
 * rate: ``tbf`` root qdisc on the robot's ``eth0``, i.e. what it sends (its uplink).
   kbit = 1000 bit/s, counted on Ethernet frames (IP + TCP/UDP headers + 14 B).
 * loss: iptables ``statistic --mode random`` DROPs, each direction independently, always
-  on INPUT where they are silent (see :meth:`EmulatedNetwork._sync_filters`).
+  on INPUT where they are silent (see :func:`deploy.netns_shaping.filter_ruleset`).
 * delay: the kernel has no netem, so a userspace TCP relay (:class:`common.tcp_relay.TcpRelay`)
   runs in the hub namespace: ``net.relay(host, target, port)`` starts one and ``host`` dials
   ``relay.endpoint()`` (e.g. ``tcp/10.A.B.254:40123``, or ``tls/hub:40123``) instead of
@@ -37,22 +38,29 @@ from __future__ import annotations
 
 import atexit
 import contextlib
-import json
 import os
 import re
 import secrets
-import select
 import signal
 import subprocess
 import sys
 import threading
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from common.tcp_relay import RelayCounts
 from deploy.netns_errors import NetnsError, NetnsUnavailableError
+from deploy.netns_shaping import (
+    MIN_BURST_BYTES,
+    DelayRelay,
+    LinkSpec,
+    apply_filters,
+    await_relay,
+    filter_ruleset,
+    parse_link_spec,
+    relay_argv,
+    shape_link,
+)
 from deploy.netns_system import (
     _PREFIX_RE,
     ETC_NETNS,
@@ -73,65 +81,7 @@ ROOT = Path(__file__).resolve().parents[1]
 HUB = "hub"
 ROBOT_IF = "eth0"
 BRIDGE = "br0"
-LOSS_CHAIN = "TDE_LOSS"
-PARTITION_CHAIN = "TDE_PARTITION"
-MIN_BURST_BYTES = 1514  # one full Ethernet frame (MTU 1500 + 14 B header): tbf needs >= 1
-
 _HOST_RE = re.compile(r"[a-z][a-z0-9]{0,11}")
-
-
-@dataclass(frozen=True, kw_only=True)
-class LinkSpec:
-    """How one robot's link misbehaves. Units: kbit/s (1000 bit/s), bytes, percent, ms.
-
-    ``rate_kbit`` None = unshaped. ``burst_bytes`` (tbf bucket) defaults to 10 ms at the
-    rate, at least two full frames. ``queue_ms`` is tbf's latency: a packet that would
-    wait longer in the queue is dropped. ``loss_pct`` per direction; ``delay_ms`` one-way,
-    applied by :meth:`EmulatedNetwork.relay` only.
-    """
-
-    rate_kbit: float | None = None
-    burst_bytes: int | None = None
-    loss_pct: float = 0.0
-    delay_ms: float = 0.0
-    queue_ms: float = 100.0
-
-    def __post_init__(self) -> None:
-        if self.rate_kbit is not None and not self.rate_kbit > 0:
-            raise NetnsError(f"LinkSpec.rate_kbit: must be > 0 kbit/s, got {self.rate_kbit!r}")
-        if self.burst_bytes is not None and self.burst_bytes < MIN_BURST_BYTES:
-            raise NetnsError(
-                f"LinkSpec.burst_bytes: {self.burst_bytes} < {MIN_BURST_BYTES} (one full frame)"
-            )
-        if not 0.0 <= self.loss_pct <= 100.0:
-            raise NetnsError(f"LinkSpec.loss_pct: must be in [0, 100], got {self.loss_pct!r}")
-        if not self.delay_ms >= 0.0:
-            raise NetnsError(f"LinkSpec.delay_ms: must be >= 0 ms, got {self.delay_ms!r}")
-        if not self.queue_ms > 0.0:
-            raise NetnsError(f"LinkSpec.queue_ms: must be > 0 ms, got {self.queue_ms!r}")
-
-    @property
-    def burst(self) -> int:
-        """The tbf bucket in bytes."""
-        if self.burst_bytes is not None:
-            return self.burst_bytes
-        ten_ms = int((self.rate_kbit or 0.0) * 1000 / 8 * 0.010)
-        return max(2 * MIN_BURST_BYTES, ten_ms)
-
-
-def parse_link_spec(text: str) -> LinkSpec:
-    """``"rate_kbit=64,loss_pct=5,delay_ms=20"`` -> LinkSpec (CLI syntax)."""
-    known = {f.name: f for f in fields(LinkSpec)}
-    values: dict[str, Any] = {}
-    for item in filter(None, text.split(",")):
-        key, sep, raw = item.partition("=")
-        if not sep or key.strip() not in known:
-            raise NetnsError(f"link spec {text!r}: {item!r} is not one of {sorted(known)}=VALUE")
-        try:
-            values[key.strip()] = int(raw) if key.strip() == "burst_bytes" else float(raw)
-        except ValueError as e:
-            raise NetnsError(f"link spec {text!r}: {key}: {raw!r} is not a number") from e
-    return LinkSpec(**values)
 
 
 # ------------------------------------------------------------ signal handling
@@ -161,31 +111,6 @@ def _track(net: EmulatedNetwork, live: bool) -> None:
 
 
 # ------------------------------------------------------------------ network
-class DelayRelay:
-    """A delay relay process in the hub namespace; dial :meth:`endpoint` instead of the target."""
-
-    def __init__(self, proc: subprocess.Popen, address: str, port: int, delay_ms: float) -> None:
-        self.proc, self.address, self.port, self.delay_ms = proc, address, port, delay_ms
-        self.counts: RelayCounts | None = None
-
-    def endpoint(self, proto: str = "tcp") -> str:
-        """The Zenoh endpoint to dial, e.g. ``tcp/10.A.B.254:40123``."""
-        return f"{proto}/{self.address}:{self.port}"
-
-    def stop(self) -> RelayCounts | None:
-        """Stop the relay; return the bytes it moved each way (None if it died)."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            out, _ = self.proc.communicate(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            out, _ = self.proc.communicate()
-        with contextlib.suppress(ValueError, IndexError, TypeError):
-            self.counts = RelayCounts(**json.loads(out.strip().splitlines()[-1]))
-        return self.counts
-
-
 class EmulatedNetwork:
     """Robots on private namespaces joined by a bridge; see the module docstring.
 
@@ -351,16 +276,9 @@ class EmulatedNetwork:
         self.namespace(host)
         delay = self.links.get(host, LinkSpec()).delay_ms if delay_ms is None else delay_ms
         target = f"{self.address(target_host)}:{int(target_port)}"
-        argv = [sys.executable, "-m", "deploy.netns", "relay", "--listen",
-                f"{self.hub_address}:0", "--target", target, "--delay-ms", str(delay)]
-        proc = self._run_in(self.hub, argv, cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-        ready, _, _ = select.select([proc.stdout], [], [], 10.0)
-        line = proc.stdout.readline() if ready else ""
-        if not line.startswith("ready "):
-            _terminate(proc)
-            raise NetnsError(f"relay to {target} did not start: {line!r} {proc.stderr.read()!r}")
-        relay = DelayRelay(proc, self.hub_address, int(line.split()[1]), delay)
+        proc = self._run_in(self.hub, relay_argv(self.hub_address, target, delay), cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        relay = await_relay(proc, self.hub_address, target, delay)
         self._relays.append(relay)
         return relay
 
@@ -374,13 +292,7 @@ class EmulatedNetwork:
             self._sync_filters()
 
     def _shape(self, host: str, spec: LinkSpec) -> None:
-        ns = self.namespace(host)
-        if spec.rate_kbit is None:
-            _sh(["tc", "-n", ns, "qdisc", "del", "dev", ROBOT_IF, "root"], check=False)
-        else:
-            _sh(["tc", "-n", ns, "qdisc", "replace", "dev", ROBOT_IF, "root", "tbf",
-                 "rate", f"{round(spec.rate_kbit * 1000)}bit", "burst", str(spec.burst),
-                 "latency", f"{spec.queue_ms}ms"])
+        shape_link(self.namespace(host), ROBOT_IF, spec)
 
     def partition(self, host: str) -> None:
         """Cut ``host`` off: everything it sends or is sent is silently dropped on arrival."""
@@ -397,27 +309,18 @@ class EmulatedNetwork:
     def _sync_filters(self) -> None:
         """Rewrite the loss and partition chains of every namespace (one iptables-restore each).
 
-        Drops happen only on INPUT, where they are silent: a DROP on OUTPUT would fail the
-        robot's own UDP ``sendto`` with EPERM. So ``host``'s uplink loss (and partition) is
-        applied where its packets arrive, matching ``-s <its address>`` in every other
-        namespace and the hub, and its downlink loss on its own ``eth0`` input.
+        Drops happen only on INPUT, where they are silent (a DROP on OUTPUT would fail the
+        robot's own UDP ``sendto`` with EPERM): ``host``'s uplink loss and partition apply
+        where its packets arrive, its downlink loss on its own ``eth0`` input
+        (:func:`deploy.netns_shaping.filter_ruleset`).
         """
         check_support(iptables=True)
+        addresses = {h: self.address(h) for h in self.hosts}
         targets = [(self.hub, BRIDGE, None)] + [(self._ns[h], ROBOT_IF, h) for h in self.hosts]
         for ns, iface, own in targets:
-            lines = ["*filter", f":{PARTITION_CHAIN} - [0:0]", f":{LOSS_CHAIN} - [0:0]"]
-            if ns not in self._filtered:
-                lines += [f"-A INPUT -i {iface} -j {c}" for c in (PARTITION_CHAIN, LOSS_CHAIN)]
-            for h in self.hosts:
-                src = "" if h == own else f"-s {self.address(h)}/32 "
-                if h in self._partitioned:
-                    lines.append(f"-A {PARTITION_CHAIN} {src}-j DROP")
-                loss = self.links.get(h, LinkSpec()).loss_pct
-                if loss > 0:
-                    lines.append(f"-A {LOSS_CHAIN} {src}-m statistic --mode random "
-                                 f"--probability {loss / 100:.6f} -j DROP")
-            _sh(["ip", "netns", "exec", ns, "iptables-restore", "-w", "5", "--noflush"],
-                stdin="\n".join([*lines, "COMMIT", ""]))
+            apply_filters(ns, filter_ruleset(
+                iface=iface, own=own, addresses=addresses, links=self.links,
+                partitioned=self._partitioned, hook=ns not in self._filtered))
             self._filtered.add(ns)
 
     def _ip(self, ns: str, *args: str) -> None:
@@ -432,6 +335,7 @@ if __name__ == "__main__":  # python -m deploy.netns ...: the CLI lives in deplo
 
 __all__ = [
     "ETC_NETNS",
+    "MIN_BURST_BYTES",
     "DelayRelay",
     "EmulatedNetwork",
     "LinkSpec",

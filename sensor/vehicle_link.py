@@ -5,7 +5,8 @@ each round sends the next cell as ``MAV_CMD_DO_REPOSITION`` (COMMAND_INT, frame
 GLOBAL_RELATIVE_ALT_INT, the cell centre's latitude/longitude from
 :class:`~sim.vehicle.geo.GeoFrame`), then waits for arrival with a timeout. Where
 the vehicle *is* always comes from its telemetry (LOCAL_POSITION_NED, else
-GLOBAL_POSITION_INT), never from the command.
+GLOBAL_POSITION_INT), never from the command; reading it (and the arrival test) are
+the pure functions of :mod:`sensor.vehicle_telemetry`.
 
 Failures: every command waits for its COMMAND_ACK (``ack_timeout`` wall seconds per
 attempt, ``retries`` resends with ``confirmation`` counting up) and raises
@@ -49,6 +50,7 @@ from sensor.vehicle_results import (
     VehicleLinkError,
     VehicleTelemetry,
 )
+from sensor.vehicle_telemetry import Target, absorb_telemetry, latest_cell, latest_ned, settled
 from sim.vehicle.commands import MAV_CMD_TDE_STEP
 from sim.vehicle.geo import GeoFrame
 from sim.vehicle.kinematics import CopterMode
@@ -167,20 +169,9 @@ class VehicleLink:
             return
         if self.message_hook is not None:
             self.message_hook(msg)
-        t = self.telemetry
-        if mtype == "LOCAL_POSITION_NED":
-            t.ned, t.velocity = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
-            t.time_boot_ms = max(t.time_boot_ms, msg.time_boot_ms)
-            t.position_samples += 1
-            t.last_position_wall = time.monotonic()
-        elif mtype == "GLOBAL_POSITION_INT":
-            t.lat_lon, t.relative_alt_m = (msg.lat * 1e-7, msg.lon * 1e-7), msg.relative_alt / 1e3
-            t.time_boot_ms = max(t.time_boot_ms, msg.time_boot_ms)
-            t.last_position_wall = time.monotonic()
-        elif mtype == "HEARTBEAT":
-            t.mode, t.system_status = msg.custom_mode, msg.system_status
-            t.armed = bool(msg.base_mode & ml.MAV_MODE_FLAG_SAFETY_ARMED)
-        elif mtype == "COMMAND_ACK" and msg.target_system in (0, self.source[0]) \
+        if absorb_telemetry(self.telemetry, msg, time.monotonic()):
+            return
+        if mtype == "COMMAND_ACK" and msg.target_system in (0, self.source[0]) \
                 and msg.target_component in (0, self.source[1]):
             self._acks.append(msg)  # not the acks of another ground station's commands
         elif mtype == "HOME_POSITION":
@@ -281,13 +272,7 @@ class VehicleLink:
 
     # -- telemetry -------------------------------------------------------------------------------
     def _latest_ned(self) -> tuple[float, float, float] | None:
-        t = self.telemetry
-        if t.ned is not None:
-            return t.ned
-        if t.lat_lon is not None and t.relative_alt_m is not None:
-            n, e = self.geo.latlon_to_ned(*t.lat_lon)
-            return n, e, -t.relative_alt_m
-        return None
+        return latest_ned(self.telemetry, self.geo)
 
     def position_ned(self) -> tuple[float, float, float]:
         """Where the vehicle is now (NED, m): LOCAL_POSITION_NED, else GLOBAL_POSITION_INT.
@@ -329,32 +314,17 @@ class VehicleLink:
 
     def _cell_or_none(self) -> Cell | None:
         """The cell of the latest sample already received (no waiting)."""
-        ned = self._latest_ned()
-        return None if ned is None else self.geo.ned_to_cell(ned[0], ned[1])
+        return latest_cell(self.telemetry, self.geo)
 
     # -- moves ------------------------------------------------------------------------------------
-    def _settled(self, target: tuple[float | None, float | None, float], after: int) -> bool:
-        """A position sample newer than sample number ``after`` is within ``arrive_tol_m`` of
-        ``target`` (a None north/east: any horizontal position) and nearly at rest."""
-        t = self.telemetry
-        if t.ned is None or t.position_samples <= after:
-            return False
-        if math.sqrt(sum(v * v for v in t.velocity)) > 0.1:
-            return False
-        if abs(t.ned[2] - target[2]) > self.arrive_tol_m:
-            return False
-        if target[0] is None or target[1] is None:
-            return True
-        return math.hypot(t.ned[0] - target[0], t.ned[1] - target[1]) <= self.arrive_tol_m
-
-    def _wait_settled(self, target: tuple[float | None, float | None, float], cell: Cell,
-                      timeout: float, after: int, start_ms: int) -> MoveResult:
+    def _wait_settled(self, target: Target, cell: Cell, timeout: float, after: int,
+                      start_ms: int) -> MoveResult:
         def result(outcome: MoveOutcome, detail: str = "") -> MoveResult:
             elapsed = max(0, self.telemetry.time_boot_ms - start_ms) / 1000.0
             return MoveResult(outcome, cell, self._cell_or_none(), elapsed, detail)
 
         while True:
-            if self._settled(target, after):
+            if settled(self.telemetry, target, after, self.arrive_tol_m):
                 return result(MoveOutcome.REACHED)
             if (self.telemetry.time_boot_ms - start_ms) / 1000.0 >= timeout:
                 return result(MoveOutcome.TIMEOUT, f"not there after {timeout:g} s")
@@ -369,8 +339,8 @@ class VehicleLink:
                 return result(MoveOutcome.LINK_LOST,
                               f"no position telemetry for {self.telemetry_timeout:g} s")
 
-    def _move(self, cell: Cell, target: tuple[float | None, float | None, float],
-              timeout: float, send: Callable[[], Any]) -> MoveResult:
+    def _move(self, cell: Cell, target: Target, timeout: float,
+              send: Callable[[], Any]) -> MoveResult:
         self.drain()
         start_ms = self.telemetry.time_boot_ms
         try:

@@ -2,6 +2,9 @@
 
 The flight itself is :mod:`sim.vehicle.kinematics` (pure); this module only turns
 MAVLink messages into transitions of that model, streams telemetry and keeps time.
+The configuration (:class:`VehicleConfig`, :func:`check_endpoint`,
+:func:`signing_key_from_text`, :class:`VehicleError`) is validated in
+:mod:`sim.vehicle.config` and re-exported here.
 The message set and the COMMAND_ACK results are listed in ``docs/vehicle.md``.
 
 Time. Simulated time advances in fixed physics steps of ``physics_dt_s``; the
@@ -30,7 +33,6 @@ import os
 os.environ["MAVLINK20"] = "1"  # must precede the pymavlink import
 
 import contextlib
-import hashlib
 import logging
 import math
 import select
@@ -42,22 +44,16 @@ from typing import Any, Protocol
 
 from pymavlink import mavutil
 
-from common.errors import TdeError
 from sim.vehicle import kinematics as kin
 from sim.vehicle.commands import MAV_CMD_TDE_STEP as MAV_CMD_TDE_STEP  # re-exported
 from sim.vehicle.commands import CommandHandler
-from sim.vehicle.geo import GeoFrame
+from sim.vehicle.config import ENDPOINT_SCHEMES as ENDPOINT_SCHEMES  # re-exported
+from sim.vehicle.config import VehicleConfig, VehicleError, check_endpoint
+from sim.vehicle.config import signing_key_from_text as signing_key_from_text  # re-exported
 from sim.vehicle.telemetry import Telemetry
 
 ml: Any = mavutil.mavlink
 log = logging.getLogger("tde.vehicle")
-
-ENDPOINT_SCHEMES = ("udpin", "udpout", "tcpin", "tcp")
-
-
-class VehicleError(TdeError, ValueError):
-    """Bad vehicle configuration or endpoint; the message names the field."""
-
 
 # -- clocks --------------------------------------------------------------------------
 
@@ -103,79 +99,7 @@ class ManualClock:
         self._t += max(0.0, seconds)
 
 
-# -- configuration ----------------------------------------------------------------------
-
-
-def signing_key_from_text(text: str) -> bytes:
-    """A 32-byte MAVLink 2 signing key: 64 hex digits as they are, anything else is a
-    passphrase hashed with SHA-256 (the convention of MAVProxy's ``signing setup``)."""
-    text = text.strip()
-    if not text:
-        raise VehicleError("signing key: empty")
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text)
-        except ValueError:
-            pass
-    return hashlib.sha256(text.encode("utf-8")).digest()
-
-
-@dataclass(frozen=True, kw_only=True)
-class VehicleConfig:
-    """Everything a vehicle needs besides its endpoints and clock.
-
-    Rates are in Hz of simulated time; ``failsafe_timeout_s`` is in wall seconds
-    (None: no failsafe); ``max_alt_m`` is the altitude fence above home, metres."""
-
-    sysid: int = 1
-    compid: int = 1
-    geo: GeoFrame = field(default_factory=GeoFrame)
-    limits: kin.KinematicLimits = field(default_factory=kin.KinematicLimits)
-    physics_dt_s: float = 0.02
-    telemetry_hz: float = 5.0
-    heartbeat_hz: float = 1.0
-    failsafe_timeout_s: float | None = 3.0
-    lockstep: bool = False
-    max_alt_m: float = 120.0
-    signing_key: bytes | None = None
-
-    def __post_init__(self) -> None:
-        for name, lo, hi in (("sysid", 1, 255), ("compid", 1, 255)):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and lo <= v <= hi):
-                raise VehicleError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
-        positive = ["physics_dt_s", "telemetry_hz", "heartbeat_hz", "max_alt_m"]
-        if self.failsafe_timeout_s is not None:
-            positive.append("failsafe_timeout_s")
-        for name in positive:
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise VehicleError(f"{name} must be a positive number, got {v!r}")
-        if self.physics_dt_s > 1.0:
-            raise VehicleError(f"physics_dt_s must be at most 1 s, got {self.physics_dt_s}")
-        if self.signing_key is not None and len(self.signing_key) != 32:
-            raise VehicleError(f"signing_key must be 32 bytes, got {len(self.signing_key)}")
-
-    def interval_steps(self, hz: float) -> int:
-        """Physics steps between two messages sent at ``hz`` (at least one)."""
-        return max(1, round(1.0 / (hz * self.physics_dt_s)))
-
-
-def check_endpoint(endpoint: str) -> tuple[str, str, int]:
-    """Split ``scheme:host:port`` (schemes: udpin, udpout, tcpin, tcp), naming what is wrong."""
-    parts = endpoint.split(":")
-    if len(parts) != 3 or parts[0] not in ENDPOINT_SCHEMES or not parts[1]:
-        raise VehicleError(
-            f"endpoint {endpoint!r}: expected SCHEME:HOST:PORT with SCHEME one of "
-            f"{', '.join(ENDPOINT_SCHEMES)}"
-        )
-    try:
-        port = int(parts[2])
-    except ValueError:
-        raise VehicleError(f"endpoint {endpoint!r}: port {parts[2]!r} is not a number") from None
-    if not 0 <= port <= 65535:
-        raise VehicleError(f"endpoint {endpoint!r}: port {port} out of range")
-    return parts[0], parts[1], port
+# -- links ------------------------------------------------------------------------------
 
 
 def open_link(endpoint: str, *, sysid: int, compid: int, signing_key: bytes | None,

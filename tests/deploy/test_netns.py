@@ -2,136 +2,38 @@
 teardown (normal, on error, on SIGTERM, after SIGKILL via cleanup_stale) and Zenoh across
 namespaces.
 
-The measuring programs run inside the namespaces as small Python scripts (TOOLS below);
+The measuring programs run inside the namespaces as small Python scripts (``TOOLS`` and
+its runners ``tool``/``wait_ready``/``result`` in tests/netns_helpers.py);
 each test is bounded by a timeout and the network is torn down by the context manager
 even when an assertion fails. Without root or namespace support the netns tests skip with
-the reason, except under CI=true, where that is a failure (CI here runs as root).
+the reason, except under CI=true, where that is a failure (CI here runs as root): the
+``netns_ok`` fixture of tests/netns_helpers.py, shared with tests/faults/test_faults_netns.py.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import queue
-import select
 import signal
 import statistics
 import subprocess
 import sys
 import textwrap
 import threading
-from pathlib import Path
+from collections.abc import Iterator
 
+import netns_helpers
 import pytest
+from netns_helpers import ROOT, result, tool, wait_ready
 
-ROOT = Path(__file__).resolve().parents[2]
-if str(ROOT) not in sys.path:  # deploy/ is not an installed package (pyproject's packages.find)
-    sys.path.insert(0, str(ROOT))
+from deploy import netns
+from deploy.netns import EmulatedNetwork, LinkSpec, NetnsError, NetnsUnavailableError
+from deploy.netns_shaping import filter_ruleset
 
-from deploy import netns  # noqa: E402
-from deploy.netns import EmulatedNetwork, LinkSpec, NetnsError, NetnsUnavailableError  # noqa: E402
+netns_ok = netns_helpers.netns_ok  # the shared fixture (pytest finds fixtures by name)
 
 PREFIX = "tdetest"
 PY = sys.executable
-
-# One helper program, run inside a namespace as: python -c TOOLS <tool> <args...>
-TOOLS = textwrap.dedent(
-    r"""
-    import json, socket, statistics, sys, time
-    tool, args = sys.argv[1], sys.argv[2:]
-
-    def ready():
-        print("ready", flush=True)
-
-    if tool == "tcp_sink":  # port -> [bytes, seconds from the first byte to the sender's close]
-        srv = socket.socket(); srv.bind(("0.0.0.0", int(args[0]))); srv.listen(1); ready()
-        conn, _ = srv.accept(); total = len(conn.recv(65536)); t0 = time.monotonic()
-        while data := conn.recv(65536):
-            total += len(data)
-        print(json.dumps([total, time.monotonic() - t0]))
-    elif tool == "tcp_source":  # host port nbytes: send them as fast as the link takes
-        s = socket.create_connection((args[0], int(args[1])), timeout=10)
-        s.sendall(b"x" * int(args[2])); s.close()
-    elif tool == "udp_sink":  # port quiet_s -> number of datagrams received
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.setsockopt(socket.SOL_SOCKET, 33, 1 << 23)  # SO_RCVBUFFORCE (root): never overflow
-        s.bind(("0.0.0.0", int(args[0]))); s.settimeout(float(args[1])); ready(); seen = set()
-        try:
-            while True:
-                seen.add(s.recv(64))
-        except TimeoutError:
-            pass
-        print(len(seen))
-    elif tool == "udp_source":  # host port count: numbered datagrams, paced
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        for i in range(int(args[2])):
-            s.sendto(b"%08d" % i, (args[0], int(args[1])))
-            if i % 50 == 49:
-                time.sleep(0.005)
-    elif tool == "echo_server":  # port: echo every byte back
-        srv = socket.socket(); srv.bind(("0.0.0.0", int(args[0]))); srv.listen(4); ready()
-        conn, _ = srv.accept(); conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        while data := conn.recv(4096):
-            conn.sendall(data)
-    elif tool == "echo_client":  # host port n -> median round trip in ms
-        s = socket.create_connection((args[0], int(args[1])), timeout=10)
-        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1); rtts = []
-        for _ in range(int(args[2])):
-            t = time.monotonic(); s.sendall(b"ping"); got = b""
-            while len(got) < 4:
-                got += s.recv(4)
-            rtts.append((time.monotonic() - t) * 1000)
-        print(json.dumps(statistics.median(rtts)))
-    elif tool == "zenoh_sub":  # listen_endpoint n -> one-way latencies in ms
-        import zenoh
-        from common.zenoh_config import ZenohSettings, make_config
-        conf = make_config(ZenohSettings(listen=(args[0],), connect=()))
-        lat = []
-        with zenoh.open(conf) as session:
-            sub = session.declare_subscriber("s/1"); ready()
-            while len(lat) < int(args[1]):
-                sample = sub.recv()
-                lat.append((time.time() - float(sample.payload.to_string())) * 1000)
-        print(json.dumps(lat))
-    elif tool == "zenoh_pub":  # connect_endpoint: put the wall-clock time every 20 ms
-        import zenoh
-        from common.zenoh_config import ZenohSettings, make_config
-        conf = make_config(ZenohSettings(connect=(args[0],), listen=()))
-        with zenoh.open(conf) as session:
-            for _ in range(500):
-                session.put("s/1", repr(time.time())); time.sleep(0.02)
-    """
-)
-
-
-@pytest.fixture(scope="module")
-def netns_ok() -> None:
-    """Skip (or, under CI, fail) with the reason when namespaces cannot be made here."""
-    try:
-        netns.check_support(iptables=True, probe=True)
-    except NetnsUnavailableError as e:
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"CI must run the netns tests: {e}")
-        pytest.skip(str(e))
-
-
-def tool(net: EmulatedNetwork, host: str, *args: object) -> subprocess.Popen:
-    return net.run(host, [PY, "-c", TOOLS, *map(str, args)], cwd=ROOT,
-                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def wait_ready(proc: subprocess.Popen, timeout: float = 15.0) -> None:
-    ready, _, _ = select.select([proc.stdout], [], [], timeout)
-    line = proc.stdout.readline() if ready else ""
-    assert line.strip() == "ready", f"helper did not start: {line!r} {proc.stderr.read()!r}"
-
-
-def result(proc: subprocess.Popen, timeout: float = 30.0):
-    out, err = proc.communicate(timeout=timeout)
-    assert proc.returncode == 0, err
-    return json.loads(out.strip().splitlines()[-1])
-
 
 def host_links() -> set[str]:
     out = subprocess.run(["ip", "-o", "link"], capture_output=True, text=True).stdout
@@ -174,6 +76,25 @@ def test_bad_descriptions_are_typed_errors() -> None:
     # default bucket: 10 ms at the rate, at least two full frames
     assert LinkSpec(rate_kbit=64).burst == 2 * netns.MIN_BURST_BYTES
     assert LinkSpec(rate_kbit=8000).burst == 10_000
+
+
+def test_filter_ruleset_drops_on_input_where_packets_arrive() -> None:
+    """a (10.0.0.1) loses 20 %, b (10.0.0.2) is cut off; rules written out by hand."""
+    addresses = {"a": "10.0.0.1", "b": "10.0.0.2"}
+    kw = {"addresses": addresses, "links": {"a": LinkSpec(loss_pct=20)}, "partitioned": {"b"}}
+    lossy_a = "-m statistic --mode random --probability 0.200000 -j DROP"
+    head = ["*filter", ":TDE_PARTITION - [0:0]", ":TDE_LOSS - [0:0]"]
+    # in a's own namespace: its downlink loss on everything, b's packets cut; jumps hooked
+    assert filter_ruleset(iface="eth0", own="a", hook=True, **kw).splitlines() == [
+        *head, "-A INPUT -i eth0 -j TDE_PARTITION", "-A INPUT -i eth0 -j TDE_LOSS",
+        f"-A TDE_LOSS {lossy_a}", "-A TDE_PARTITION -s 10.0.0.2/32 -j DROP", "COMMIT"]
+    # in the hub (jumps already there): a's uplink loss by source, b's packets cut
+    assert filter_ruleset(iface="br0", own=None, hook=False, **kw).splitlines() == [
+        *head, f"-A TDE_LOSS -s 10.0.0.1/32 {lossy_a}",
+        "-A TDE_PARTITION -s 10.0.0.2/32 -j DROP", "COMMIT"]
+    # in b's namespace: everything arriving is dropped, and a's uplink loss applies
+    assert filter_ruleset(iface="eth0", own="b", hook=False, **kw).splitlines()[3:] == [
+        f"-A TDE_LOSS -s 10.0.0.1/32 {lossy_a}", "-A TDE_PARTITION -j DROP", "COMMIT"]
 
 
 # ------------------------------------------------------------------ namespaces
@@ -318,22 +239,32 @@ def test_teardown_leaves_nothing_behind(netns_ok) -> None:
     )
 
 
-def _child_network(hold: str) -> subprocess.Popen:
+@pytest.fixture
+def child_network(netns_ok) -> Iterator[tuple[subprocess.Popen, list[str]]]:
+    """A child process holding a two-host network for 60 s, and its three namespaces.
+
+    A child a failed test left running is SIGKILLed and its namespaces removed."""
     code = (
         "import sys, time; sys.path.insert(0, sys.argv[1])\n"
         "from deploy.netns import EmulatedNetwork\n"
         f"net = EmulatedNetwork({PREFIX!r}, ['a', 'b']).up()\n"
         "print(net.hub, net.namespace('a'), net.namespace('b'), flush=True)\n"
-        f"{hold}\n"
+        "time.sleep(60)\n"
     )
-    return subprocess.Popen([PY, "-c", code, str(ROOT)], stdout=subprocess.PIPE, text=True)
+    child = subprocess.Popen([PY, "-c", code, str(ROOT)], stdout=subprocess.PIPE, text=True)
+    try:
+        yield child, child.stdout.readline().split()
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait(10)
+            netns.cleanup_stale(PREFIX)
 
 
 @pytest.mark.timeout(60)
 @pytest.mark.netns
-def test_sigterm_tears_down(netns_ok) -> None:
-    child = _child_network("time.sleep(60)")
-    names = child.stdout.readline().split()
+def test_sigterm_tears_down(child_network) -> None:
+    child, names = child_network
     assert len(names) == 3 and set(names) <= set(netns.list_namespaces())
     child.send_signal(signal.SIGTERM)
     assert child.wait(20) == 128 + signal.SIGTERM
@@ -342,9 +273,8 @@ def test_sigterm_tears_down(netns_ok) -> None:
 
 @pytest.mark.timeout(60)
 @pytest.mark.netns
-def test_cleanup_stale_removes_only_dead_runs(netns_ok) -> None:
-    child = _child_network("time.sleep(60)")
-    dead = child.stdout.readline().split()
+def test_cleanup_stale_removes_only_dead_runs(child_network) -> None:
+    child, dead = child_network
     child.kill()  # no chance to clean up
     child.wait(10)
     assert set(dead) <= set(netns.list_namespaces())

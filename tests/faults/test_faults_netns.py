@@ -5,8 +5,9 @@ json5 config of deploy/ as written for several machines (explicit endpoints, no
 multicast): the Actor with ``deploy/actor.json5`` (listens on tcp/0.0.0.0:7447), each
 Sensor with ``deploy/sensor.json5 --connect tcp/<actor address>:7447``. Faults: 10 %
 packet loss on every Sensor link (iptables), and one Sensor partitioned for 10 s then
-healed. Without namespace support the tests skip (fail under CI=true), as in
-tests/deploy/test_netns.py. Prints ``MEASURE`` lines (run with ``-s``).
+healed. Without namespace support the tests skip (fail under CI=true): the ``netns_ok``
+fixture of tests/netns_helpers.py, shared with tests/deploy/test_netns.py. Prints
+``MEASURE`` lines (run with ``-s``).
 """
 
 from __future__ import annotations
@@ -22,30 +23,19 @@ import threading
 import time
 from pathlib import Path
 
+import netns_helpers
 import pytest
+from netns_helpers import ROOT
 from runtime.test_launch import Proc, mission_file, round_of
 
-ROOT = Path(__file__).resolve().parents[2]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-from deploy import netns  # noqa: E402
-from deploy.netns import EmulatedNetwork, LinkSpec, NetnsUnavailableError  # noqa: E402
+from deploy.netns import EmulatedNetwork, LinkSpec
 
 pytestmark = [pytest.mark.system, pytest.mark.zenoh, pytest.mark.netns]
 
+netns_ok = netns_helpers.netns_ok  # the shared fixture (pytest finds fixtures by name)
+
 ACTOR_CONF = ROOT / "deploy" / "actor.json5"
 SENSOR_CONF = ROOT / "deploy" / "sensor.json5"
-
-
-@pytest.fixture(scope="module")
-def netns_ok() -> None:
-    try:
-        netns.check_support(iptables=True, probe=True)
-    except NetnsUnavailableError as e:
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"CI must run the netns tests: {e}")
-        pytest.skip(str(e))
 
 
 class NsProc(Proc):

@@ -1,0 +1,83 @@
+"""The Sensor's reading of its vehicle's telemetry: pure functions over :class:`VehicleTelemetry`.
+
+:func:`absorb_telemetry` folds one LOCAL_POSITION_NED, GLOBAL_POSITION_INT or HEARTBEAT
+into the latest telemetry; :func:`latest_ned` is where the vehicle is (LOCAL_POSITION_NED,
+else GLOBAL_POSITION_INT through the :class:`~sim.vehicle.geo.GeoFrame`), and
+:func:`settled` whether it has arrived. No I/O and no clock: the caller passes the wall
+time a message arrived. Units: NED metres, m/s, vehicle milliseconds (``time_boot_ms``).
+:class:`sensor.vehicle_link.VehicleLink` receives the messages and does the waiting.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+os.environ["MAVLINK20"] = "1"  # must precede the pymavlink import
+
+from pymavlink import mavutil
+
+from common.grid import Cell
+from sensor.vehicle_results import VehicleTelemetry
+from sim.vehicle.geo import GeoFrame
+
+ml: Any = mavutil.mavlink
+
+#: Speed (m/s) below which the vehicle counts as at rest.
+AT_REST_MPS = 0.1
+
+Target = tuple[float | None, float | None, float]
+
+
+def absorb_telemetry(t: VehicleTelemetry, msg: Any, wall_s: float) -> bool:
+    """Update ``t`` from one position or HEARTBEAT message received at monotonic ``wall_s``.
+
+    GLOBAL_POSITION_INT's 1e-7 degrees and millimetres become degrees and metres;
+    ``time_boot_ms`` never goes back. False (``t`` untouched) for any other message."""
+    mtype = msg.get_type()
+    if mtype == "LOCAL_POSITION_NED":
+        t.ned, t.velocity = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
+        t.time_boot_ms = max(t.time_boot_ms, msg.time_boot_ms)
+        t.position_samples += 1
+        t.last_position_wall = wall_s
+    elif mtype == "GLOBAL_POSITION_INT":
+        t.lat_lon, t.relative_alt_m = (msg.lat * 1e-7, msg.lon * 1e-7), msg.relative_alt / 1e3
+        t.time_boot_ms = max(t.time_boot_ms, msg.time_boot_ms)
+        t.last_position_wall = wall_s
+    elif mtype == "HEARTBEAT":
+        t.mode, t.system_status = msg.custom_mode, msg.system_status
+        t.armed = bool(msg.base_mode & ml.MAV_MODE_FLAG_SAFETY_ARMED)
+    else:
+        return False
+    return True
+
+
+def latest_ned(t: VehicleTelemetry, geo: GeoFrame) -> tuple[float, float, float] | None:
+    """The latest position (NED, m): LOCAL_POSITION_NED, else GLOBAL_POSITION_INT; None yet."""
+    if t.ned is not None:
+        return t.ned
+    if t.lat_lon is not None and t.relative_alt_m is not None:
+        n, e = geo.latlon_to_ned(*t.lat_lon)
+        return n, e, -t.relative_alt_m
+    return None
+
+
+def latest_cell(t: VehicleTelemetry, geo: GeoFrame) -> Cell | None:
+    """The cell of :func:`latest_ned` (None without any position yet)."""
+    ned = latest_ned(t, geo)
+    return None if ned is None else geo.ned_to_cell(ned[0], ned[1])
+
+
+def settled(t: VehicleTelemetry, target: Target, after: int, tol_m: float) -> bool:
+    """A LOCAL_POSITION_NED newer than sample number ``after`` is within ``tol_m`` metres of
+    ``target`` (a None north/east: any horizontal position) and the vehicle nearly at rest."""
+    if t.ned is None or t.position_samples <= after:
+        return False
+    if math.sqrt(sum(v * v for v in t.velocity)) > AT_REST_MPS:
+        return False
+    if abs(t.ned[2] - target[2]) > tol_m:
+        return False
+    if target[0] is None or target[1] is None:
+        return True
+    return math.hypot(t.ned[0] - target[0], t.ned[1] - target[1]) <= tol_m

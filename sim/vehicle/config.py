@@ -1,0 +1,95 @@
+"""What a simulated vehicle is configured with, validated: :class:`VehicleConfig`, the
+MAVLink 2 signing key (:func:`signing_key_from_text`) and the endpoint syntax
+(:func:`check_endpoint`). Every bad value raises :class:`VehicleError` naming the field.
+
+Pure (no pymavlink, no I/O); :mod:`sim.vehicle.mavlink_vehicle`, which opens the
+endpoints and serves them, re-exports all of it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field
+
+from common.errors import TdeError
+from sim.vehicle import kinematics as kin
+from sim.vehicle.geo import GeoFrame
+
+ENDPOINT_SCHEMES = ("udpin", "udpout", "tcpin", "tcp")
+
+
+class VehicleError(TdeError, ValueError):
+    """Bad vehicle configuration or endpoint; the message names the field."""
+
+
+def signing_key_from_text(text: str) -> bytes:
+    """A 32-byte MAVLink 2 signing key: 64 hex digits as they are, anything else is a
+    passphrase hashed with SHA-256 (the convention of MAVProxy's ``signing setup``)."""
+    text = text.strip()
+    if not text:
+        raise VehicleError("signing key: empty")
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            pass
+    return hashlib.sha256(text.encode("utf-8")).digest()
+
+
+@dataclass(frozen=True, kw_only=True)
+class VehicleConfig:
+    """Everything a vehicle needs besides its endpoints and clock.
+
+    Rates are in Hz of simulated time; ``failsafe_timeout_s`` is in wall seconds
+    (None: no failsafe); ``max_alt_m`` is the altitude fence above home, metres."""
+
+    sysid: int = 1
+    compid: int = 1
+    geo: GeoFrame = field(default_factory=GeoFrame)
+    limits: kin.KinematicLimits = field(default_factory=kin.KinematicLimits)
+    physics_dt_s: float = 0.02
+    telemetry_hz: float = 5.0
+    heartbeat_hz: float = 1.0
+    failsafe_timeout_s: float | None = 3.0
+    lockstep: bool = False
+    max_alt_m: float = 120.0
+    signing_key: bytes | None = None
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (("sysid", 1, 255), ("compid", 1, 255)):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and lo <= v <= hi):
+                raise VehicleError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
+        positive = ["physics_dt_s", "telemetry_hz", "heartbeat_hz", "max_alt_m"]
+        if self.failsafe_timeout_s is not None:
+            positive.append("failsafe_timeout_s")
+        for name in positive:
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise VehicleError(f"{name} must be a positive number, got {v!r}")
+        if self.physics_dt_s > 1.0:
+            raise VehicleError(f"physics_dt_s must be at most 1 s, got {self.physics_dt_s}")
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise VehicleError(f"signing_key must be 32 bytes, got {len(self.signing_key)}")
+
+    def interval_steps(self, hz: float) -> int:
+        """Physics steps between two messages sent at ``hz`` (at least one)."""
+        return max(1, round(1.0 / (hz * self.physics_dt_s)))
+
+
+def check_endpoint(endpoint: str) -> tuple[str, str, int]:
+    """Split ``scheme:host:port`` (schemes: udpin, udpout, tcpin, tcp), naming what is wrong."""
+    parts = endpoint.split(":")
+    if len(parts) != 3 or parts[0] not in ENDPOINT_SCHEMES or not parts[1]:
+        raise VehicleError(
+            f"endpoint {endpoint!r}: expected SCHEME:HOST:PORT with SCHEME one of "
+            f"{', '.join(ENDPOINT_SCHEMES)}"
+        )
+    try:
+        port = int(parts[2])
+    except ValueError:
+        raise VehicleError(f"endpoint {endpoint!r}: port {parts[2]!r} is not a number") from None
+    if not 0 <= port <= 65535:
+        raise VehicleError(f"endpoint {endpoint!r}: port {port} out of range")
+    return parts[0], parts[1], port
