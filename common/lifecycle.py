@@ -1,5 +1,7 @@
 """Process lifecycle helpers shared by the Zenoh peers and the vehicle shim.
 
+:func:`install_stop` turns SIGINT/SIGTERM into a stop event; :func:`setup_logging`
+gives every runtime process a role-tagged, rate-limited log (:class:`RateLimit`).
 A child started by ``tde launch`` must not outlive the launcher, even when the
 launcher is SIGKILLed and cannot stop it: with ``--exit-with-parent`` the child
 watches its parent process id and stops itself when it changes (the child was
@@ -8,12 +10,54 @@ re-parented, so its parent is gone).
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
+import signal
+import sys
 import threading
 
 #: How often the parent is checked, in seconds.
 PARENT_POLL_S = 0.5
+
+log = logging.getLogger("tde.runtime")
+
+
+def install_stop(args: argparse.Namespace) -> threading.Event:
+    """SIGINT/SIGTERM (and, with --exit-with-parent, the parent's death) set the event."""
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    if getattr(args, "exit_with_parent", False):
+        watch_parent(stop, log)
+    return stop
+
+
+def setup_logging(args: argparse.Namespace, role: str) -> None:
+    """Log lines on stderr tagged with ``role``; INFO with ``--verbose``, else WARNING."""
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        stream=sys.stderr,
+        format=f"{role} %(levelname)s %(message)s",
+    )
+    # the node logic logs every bad payload or plan: a flood of garbage must not flood the log
+    for name in ("actor.node", "sensor.node"):
+        logging.getLogger(name).addFilter(RateLimit())
+
+
+class RateLimit(logging.Filter):
+    """Pass the first ``first`` records of each message template, then one in ``every``."""
+
+    def __init__(self, first: int = 20, every: int = 1000) -> None:
+        super().__init__()
+        self.first, self.every = first, every
+        self.counts: dict[str, int] = {}
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        n = self.counts[record.msg] = self.counts.get(record.msg, 0) + 1
+        if n == self.first + 1:
+            record.msg = f"{record.msg} (further ones: 1 in {self.every})"
+        return n <= self.first + 1 or n % self.every == 0
 
 
 def watch_parent(stop: threading.Event, log: logging.Logger,

@@ -24,13 +24,14 @@ import argparse
 import json
 import logging
 import os
-import signal
 import sys
-import threading
 from pathlib import Path
 from typing import Any
 
 from common.errors import TdeError
+from common.lifecycle import RateLimit, install_stop, setup_logging
+
+__all__ = ["RateLimit", "install_stop", "main", "register", "setup_logging"]
 
 log = logging.getLogger("tde.runtime")
 
@@ -152,45 +153,6 @@ def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
         )
 
     return bus, framing, list(endpoints)
-
-
-# ------------------------------------------------------------------ process plumbing
-def install_stop(args: argparse.Namespace) -> threading.Event:
-    """SIGINT/SIGTERM (and, with --exit-with-parent, the parent's death) set the event."""
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    if getattr(args, "exit_with_parent", False):
-        from common.lifecycle import watch_parent
-
-        watch_parent(stop, log)
-    return stop
-
-
-def setup_logging(args: argparse.Namespace, role: str) -> None:
-    logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
-        stream=sys.stderr,
-        format=f"{role} %(levelname)s %(message)s",
-    )
-    # the node logic logs every bad payload or plan: a flood of garbage must not flood the log
-    for name in ("actor.node", "sensor.node"):
-        logging.getLogger(name).addFilter(RateLimit())
-
-
-class RateLimit(logging.Filter):
-    """Pass the first ``first`` records of each message template, then one in ``every``."""
-
-    def __init__(self, first: int = 20, every: int = 1000) -> None:
-        super().__init__()
-        self.first, self.every = first, every
-        self.counts: dict[str, int] = {}
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        n = self.counts[record.msg] = self.counts.get(record.msg, 0) + 1
-        if n == self.first + 1:
-            record.msg = f"{record.msg} (further ones: 1 in {self.every})"
-        return n <= self.first + 1 or n % self.every == 0
 
 
 def _line(args: argparse.Namespace, text: str) -> None:
