@@ -15,7 +15,10 @@ A record body is a msgpack list, its first item the kind:
 * ``["payload", t, key, bytes]``: one payload the Actor ACCEPTED in round ``t``
   (raw bytes as received on ``key``), written at once (``os.write``: safe against
   SIGKILL), fsync'd with the round's end;
-* ``["end", t, [row, col]]``: round ``t`` closed, the Actor moved to ``(row, col)``; fsync'd.
+* ``["end", t, [row, col], {name: count}]``: round ``t`` closed, the Actor moved to
+  ``(row, col)``; fsync'd. The map (optional on reading) holds the counts of what the
+  Actor did *not* accept so far (``malformed``, ``stale``, ``duplicate``, ``forged``,
+  ``unknown_sender``, ``receive_errors``), so that a restarted Actor carries them on.
 
 A torn or garbled tail (short length, short body, CRC mismatch, undecodable body) is
 detected on reading: everything from the first bad record on is skipped (counted in
@@ -60,6 +63,7 @@ class LogRecord:
     key: str = ""
     payload: bytes = b""
     position: tuple[int, int] | None = None
+    counts: dict[str, int] | None = None  # "end" only: rejection counters so far
 
 
 @dataclass(frozen=True)
@@ -95,11 +99,24 @@ def _record(body: Any) -> LogRecord | str | None:
             return LogRecord("begin", int(rest[0]), active=tuple(int(s) for s in rest[1]))
         if kind == "payload" and len(rest) == 3 and isinstance(rest[2], bytes):
             return LogRecord("payload", int(rest[0]), key=str(rest[1]), payload=rest[2])
-        if kind == "end" and len(rest) == 2 and len(rest[1]) == 2:
-            return LogRecord("end", int(rest[0]), position=(int(rest[1][0]), int(rest[1][1])))
+        if kind == "end" and len(rest) in (2, 3) and len(rest[1]) == 2:
+            counts = _counts(rest[2]) if len(rest) == 3 else None
+            if len(rest) == 3 and counts is None:
+                return None
+            return LogRecord("end", int(rest[0]), position=(int(rest[1][0]), int(rest[1][1])),
+                             counts=counts)
     except (TypeError, ValueError):
         return None
     return None
+
+
+def _counts(raw: Any) -> dict[str, int] | None:
+    """A ``{name: count}`` map of str to non-negative int, or None if it is not one."""
+    if not isinstance(raw, dict):
+        return None
+    ok = all(isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool) and v >= 0
+             for k, v in raw.items())
+    return dict(raw) if ok else None
 
 
 def parse_log(data: bytes, source: str = "<bytes>") -> LogContents:
@@ -209,9 +226,13 @@ class PayloadLog:
         """One accepted payload of round ``t`` (written now, fsync'd at the round's end)."""
         self._write(frame(["payload", t, key, bytes(data)]), sync=False)
 
-    def end_round(self, t: int, position: tuple[int, int]) -> None:
-        """Round ``t`` closed, the Actor now at ``position`` (fsync'd)."""
-        self._write(frame(["end", t, [int(position[0]), int(position[1])]]), sync=True)
+    def end_round(self, t: int, position: tuple[int, int],
+                  counts: dict[str, int] | None = None) -> None:
+        """Round ``t`` closed, the Actor now at ``position``, rejections so far (fsync'd)."""
+        body: list[Any] = ["end", t, [int(position[0]), int(position[1])]]
+        if counts is not None:
+            body.append({str(k): int(v) for k, v in counts.items()})
+        self._write(frame(body), sync=True)
 
     def close(self) -> None:
         if self._fd >= 0:
@@ -227,6 +248,7 @@ class LoggedRound:
     active: tuple[int, ...]
     payloads: tuple[tuple[str, bytes], ...]
     position: tuple[int, int] | None
+    counts: dict[str, int] | None = None
 
 
 def logged_rounds(contents: LogContents) -> list[LoggedRound]:
@@ -247,7 +269,8 @@ def logged_rounds(contents: LogContents) -> list[LoggedRound]:
         elif rec.kind == "payload":
             cur["payloads"].append((rec.key, rec.payload))
         else:
-            out.append(LoggedRound(cur["t"], cur["active"], tuple(cur["payloads"]), rec.position))
+            out.append(LoggedRound(cur["t"], cur["active"], tuple(cur["payloads"]), rec.position,
+                                   rec.counts))
             cur = None
     if cur is not None:
         out.append(LoggedRound(cur["t"], cur["active"], tuple(cur["payloads"]), None))

@@ -111,6 +111,8 @@ def replay_rounds(rt: ActorRuntime, rounds_log: list[LoggedRound], records: list
         if logic.position != lr.position:
             raise ReplayError(f"payload log: round {lr.t} replays to {logic.position}, "
                               f"the log says {lr.position}")
+    if closed and closed[-1].counts is not None:
+        rt.restore_rejection_counts(closed[-1].counts)
     open_round = rounds_log[-1] if rounds_log and rounds_log[-1].position is None else None
     rt.recovery = {
         "replayed_rounds": len(closed),
@@ -168,8 +170,9 @@ class CrashingLog:
         self.inner.payload(t, key, data)
         self._crash("payload", t)
 
-    def end_round(self, t: int, position: tuple[int, int]) -> None:
-        self.inner.end_round(t, position)
+    def end_round(self, t: int, position: tuple[int, int],
+                  counts: dict[str, int] | None = None) -> None:
+        self.inner.end_round(t, position, counts)
 
     def close(self) -> None:
         self.inner.close()

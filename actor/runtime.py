@@ -162,6 +162,22 @@ class ActorRuntime:
             per[sid] = per.get(sid, 0) + 8 * len(msg.payload)
         return sid, verdict
 
+    def rejection_counts(self) -> dict[str, int]:
+        """What was not accepted so far, by name (kept in the payload log's end records)."""
+        counts = {v.value: self.logic.stats.verdicts[v] for v in Verdict
+                  if v is not Verdict.ACCEPTED}
+        counts["unknown_sender"] = self.up.unknown_sender
+        counts["receive_errors"] = self.up.receive_errors
+        return counts
+
+    def restore_rejection_counts(self, counts: dict[str, int]) -> None:
+        """Carry on the counters a crashed Actor logged (inverse of :meth:`rejection_counts`)."""
+        for v in Verdict:
+            if v is not Verdict.ACCEPTED and v.value in counts:
+                self.logic.stats.verdicts[v] = counts[v.value]
+        self.up.unknown_sender = counts.get("unknown_sender", self.up.unknown_sender)
+        self.up.receive_errors = counts.get("receive_errors", self.up.receive_errors)
+
     def _count(self, msg: Message) -> int | None:
         """Count one uplink message's bytes; the configured Sensor it came from, if any."""
         up = self.up
@@ -243,7 +259,7 @@ class ActorRuntime:
                 self.payload_log.begin_round(t, [], sync=False)
             logic.observe(*self.world.actor_observation(logic.advance()))
             if self.payload_log is not None:
-                self.payload_log.end_round(t, logic.position)
+                self.payload_log.end_round(t, logic.position, self.rejection_counts())
             self._report(t, active)
             t += 1
         if self.ids:

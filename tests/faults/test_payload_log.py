@@ -196,3 +196,89 @@ def test_a_log_that_does_not_replay_is_refused(live, tmp_path) -> None:
     bad.write_bytes(data)
     with pytest.raises(ReplayError, match="replays to"):
         replay(mission, bad)
+
+
+# ------------------------------------------------------------------ rejection counters
+def test_end_records_carry_rejection_counts_and_bad_counts_are_garbage(tmp_path) -> None:
+    path = tmp_path / "c.log"
+    plog, _ = PayloadLog.open(path, "abc", fsync=lambda fd: None)
+    plog.begin_round(0, [1])
+    plog.end_round(0, (3, 4), {"malformed": 5, "unknown_sender": 2})
+    plog.begin_round(1, [1])
+    plog.end_round(1, (3, 5))  # no counts: the older record form still reads
+    plog.close()
+    rounds = logged_rounds(read_log(path))
+    assert rounds[0].counts == {"malformed": 5, "unknown_sender": 2}
+    assert rounds[1].counts is None and rounds[1].position == (3, 5)
+    for bad in ({"stale": -1}, {"stale": True}, {"stale": 1.5}, {3: 1}, [1, 2]):
+        data = path.read_bytes() + frame(["begin", 2, [1]]) + frame(["end", 2, [3, 6], bad])
+        c = parse_log(data)
+        assert len(c.records) == 5 and c.skipped_bytes > 0, bad  # the bad end is garbage
+
+
+def test_a_restarted_actor_carries_on_the_rejection_counts(tmp_path) -> None:
+    """Garbage, forged and unknown-sender traffic during a logged mission: the end records
+    count it; an Actor replaying a log cut after round 3 starts from round 3's counts."""
+    import threading
+    import time
+
+    import numpy as np
+    from runtime.test_launch import start_sensor
+
+    from common.codebook import default_codebook
+    from common.codec import PayloadFormat, SensorMessage, encode_message
+
+    m = small()
+    path = tmp_path / "attacked.log"
+    plog, _, _ = open_payload_log(path, m)
+    hub = InMemoryHub()
+    threads = [start_sensor(hub, m, s, {}) for s in m.sensor_ids]
+    rogue = hub.bus("rogue")
+    forged = encode_message(SensorMessage(sensor_id=2, t=0, position=(10, 10), theta=10,
+                                          mean=np.array([0.5]), variance=np.array([0.0])),
+                            default_codebook(), PayloadFormat.from_params(m.run_params()))
+    stop = threading.Event()
+
+    def attack() -> None:
+        while not stop.is_set():
+            rogue.publish("s/1", b"\xff" * 40)
+            rogue.publish("s/1", forged)
+            rogue.publish("s/77", b"hello")
+            time.sleep(0.002)
+
+    attacker = threading.Thread(target=attack, daemon=True)
+    attacker.start()
+    live = run_actor(m, hub.bus("actor"), baseline=False, payload_log=plog)
+    stop.set()
+    attacker.join(5)
+    for th in threads:
+        th.join(10)
+    plog.close()
+    rounds = logged_rounds(read_log(path))
+    counts = [r.counts for r in rounds]
+    assert all(c is not None for c in counts)
+    for key in ("malformed", "forged", "unknown_sender"):
+        series = [c[key] for c in counts]
+        assert series == sorted(series) and series[-1] > 0, key  # cumulative, non-zero
+        assert series[-1] <= (live.summary["verdicts"].get(key)
+                              or live.summary["runtime"].get(key)), key
+    c = read_log(path)
+    ends = [i for i, r in enumerate(c.records) if r.kind == "end"]
+    cut = tmp_path / "cut.log"
+    cut.write_bytes(path.read_bytes()[:_offset_after(path, ends[3])])
+    again = replay(m, cut)
+    logged = rounds[3].counts
+    assert logged["malformed"] > 0
+    assert again.summary["verdicts"]["malformed"] == logged["malformed"]
+    assert again.summary["verdicts"]["forged"] == logged["forged"]
+    assert again.summary["runtime"]["unknown_sender"] == logged["unknown_sender"]
+
+
+def _offset_after(path: Path, index: int) -> int:
+    """Byte offset just past record ``index`` of the log at ``path``."""
+    data = path.read_bytes()
+    pos = len(MAGIC)
+    for _ in range(index + 2):  # the mission record, then records 0..index
+        length = struct.unpack(">I", data[pos:pos + 4])[0]
+        pos += 8 + length
+    return pos
