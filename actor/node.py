@@ -30,7 +30,7 @@ from actor.planner import plan_path
 from common.action_selector import SensorAction, sensor_action_selector, valid_sensor_position
 from common.codebook import Codebook
 from common.codec import CodecError, PayloadFormat, decode_message, to_abstraction
-from common.decoder import IncrementalDecoder
+from common.decoder_incremental import IncrementalDecoder
 from common.grid import Cell
 from common.messages import PlanMessage, sensor_id_from_key
 from common.params import Params

@@ -181,7 +181,7 @@ def encoder_steps(case: BenchCase, *, quantised: bool,
     Sensor's 20-step history plus the uncertainty bound (the base decode, which the
     running encoder has cached from its previous step, is done before the clock starts)."""
     from common.codebook import default_codebook
-    from common.decoder import IncrementalDecoder
+    from common.decoder_incremental import IncrementalDecoder
 
     K = len(default_codebook())
     times = []

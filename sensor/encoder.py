@@ -15,6 +15,18 @@ and picks the smallest J, ties broken by the smallest theta. ``x~`` is the
 Sensor's full-resolution observations so far; D is summed over the cells
 where ``x~`` is defined (elsewhere the Sensor has nothing to compare with).
 Units: map values in [0, 1]; J is dimensionless.
+
+Pruning (exact, on by default)
+------------------------------
+A candidate changes ``xhat`` and ``h`` only on the cells
+:meth:`~common.decoder_incremental.IncrementalDecoder.changed_cells` names;
+elsewhere both equal the set's own decode bit for bit. So
+``J(theta) >= lambda(theta) + beta D_out + (1 - beta) H_out``, the sums taken over
+the other cells with the set's own decode. Candidates are tried in increasing
+``lambda``; one whose bound exceeds the best J so far by more than a rounding
+margin (``PRUNE_RTOL``) cannot win, not even a tie, and is not decoded. The choice
+(theta, payload) is the exhaustive search's; ``prune=False`` scores every
+candidate (``EncoderChoice.scores`` then holds all of them).
 """
 
 from __future__ import annotations
@@ -27,14 +39,18 @@ from common.codebook import Codebook
 from common.codec import PayloadFormat, SensorMessage, encode_message, to_abstraction
 from common.compression import compress
 from common.constraints import Abstraction
-from common.decoder import IncrementalDecoder
+from common.decoder_incremental import IncrementalDecoder
 from common.grid import Cell, window_indices
 from common.params import Params
+
+#: Relative rounding margin of the pruning bound (the sums are reordered, ~1e-13 apart).
+PRUNE_RTOL = 1e-9
 
 
 @dataclass(frozen=True)
 class EncoderChoice:
-    """The selected abstraction theta*_t, its payload and the score of every candidate."""
+    """The selected abstraction theta*_t, its payload and the score J of each candidate
+    decoded (every candidate unless pruned; ``pruned`` lists the others)."""
 
     theta: int
     message: SensorMessage
@@ -42,6 +58,7 @@ class EncoderChoice:
     payload: bytes
     body_bits: int
     scores: dict[int, float]
+    pruned: tuple[int, ...] = ()
 
 
 class Encoder:
@@ -56,6 +73,7 @@ class Encoder:
         fmt: PayloadFormat,
         map_shape: tuple[int, int],
         thetas: tuple[int, ...] | None = None,
+        prune: bool = True,
     ) -> None:
         self.sensor_id = sensor_id
         self.params = params
@@ -63,6 +81,7 @@ class Encoder:
         self.fmt = fmt
         self.map_shape = map_shape
         self.thetas = tuple(thetas) if thetas else tuple(codebook.thetas)
+        self.prune = prune
         n = map_shape[0] * map_shape[1]
         self.decoder = IncrementalDecoder(n)
         self.observed = np.full(n, np.nan)  # x~: the Sensor's full-resolution observations
@@ -97,31 +116,55 @@ class Encoder:
         w = np.asarray(weights, dtype=float).reshape(-1)
         seen = ~np.isnan(self.observed)
         p = self.params
-        best: tuple[SensorMessage, Abstraction] | None = None
-        best_J = np.inf
+        rank = {theta: i for i, theta in enumerate(self.thetas)}  # ties: the first theta
+        order = sorted(self.thetas, key=lambda th: (p.lam(self.codebook.template(th).k),
+                                                    rank[th]))
+        base = self._base_terms(w, seen) if self.prune else None
+        best: tuple[float, int, SensorMessage, Abstraction] | None = None
         scores: dict[int, float] = {}
-        for theta in self.thetas:
+        pruned: list[int] = []
+        for theta in order:
             msg, ab = self.candidate(theta, center, window_values, t)
+            if best is not None and base is not None:
+                bound = self._lower_bound(base, ab)
+                if bound > best[0] + PRUNE_RTOL * max(1.0, abs(best[0])):
+                    pruned.append(theta)
+                    continue
             xhat = self.decoder.decode_with(ab).xhat
             h = self.decoder.uncertainty_bound_with(ab)
             D = float(np.sum((w[seen] * (self.observed[seen] - xhat[seen])) ** 2))
             H = float(np.sum((w * h) ** 2))
             score = p.beta * D + (1.0 - p.beta) * H + p.lam(ab.k)  # J_t(theta)
             scores[theta] = score
-            if best is None or score < best_J:
-                best, best_J = (msg, ab), score
+            if best is None or (score, rank[theta]) < (best[0], rank[best[1]]):
+                best = (score, theta, msg, ab)
         assert best is not None
-        msg, ab = best
-        theta = msg.theta
-        payload = encode_message(msg, self.codebook, self.fmt)
+        _, theta, msg, ab = best
         return EncoderChoice(
             theta=theta,
             message=msg,
             abstraction=ab,
-            payload=payload,
+            payload=encode_message(msg, self.codebook, self.fmt),
             body_bits=self.fmt.body_bits(ab.k),
             scores=scores,
+            pruned=tuple(sorted(pruned)),
         )
+
+    def _base_terms(self, w: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-cell D and H terms of the set's own decode (no candidate), shape (N,) each."""
+        xhat = self.decoder.decode().xhat
+        d = np.zeros_like(w)
+        d[seen] = (w[seen] * (self.observed[seen] - xhat[seen])) ** 2
+        return d, (w * self.decoder.uncertainty_bound()) ** 2
+
+    def _lower_bound(self, base: tuple[np.ndarray, np.ndarray], ab: Abstraction) -> float:
+        """``lambda + beta D_out + (1 - beta) H_out``: no lower J is possible for ``ab``."""
+        d, h = base
+        out = np.ones(d.size, dtype=bool)
+        out[self.decoder.changed_cells(ab)] = False
+        p = self.params
+        return p.beta * float(np.sum(d[out])) + (1.0 - p.beta) * float(np.sum(h[out])) \
+            + p.lam(ab.k)
 
     def commit(self, abstraction: Abstraction) -> None:
         """Add the sent abstraction to C_t^s (what the Actor now also has from this Sensor)."""

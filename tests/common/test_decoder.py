@@ -8,7 +8,8 @@ import scipy.sparse as sp
 from reference_decoder import make_case, max_violation, objective, reference_decode
 
 from common.constraints import Abstraction, ConstraintSet
-from common.decoder import DecodeError, DecodeStatus, IncrementalDecoder, decode
+from common.decoder import DecodeError, DecodeStatus, decode
+from common.decoder_incremental import IncrementalDecoder
 from common.projection import (
     ActiveSet,
     BallProjection,

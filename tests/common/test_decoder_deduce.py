@@ -7,8 +7,9 @@ import pytest
 from reference_decoder import make_case, max_violation, objective, reference_decode
 
 from common.constraints import Abstraction, ConstraintSet
-from common.decoder import DecodeStatus, IncrementalDecoder, decode
+from common.decoder import DecodeStatus, decode
 from common.decoder_deduce import drop_duplicates, table
+from common.decoder_incremental import IncrementalDecoder
 
 OK = (DecodeStatus.OPTIMAL, DecodeStatus.ALMOST_OPTIMAL)
 

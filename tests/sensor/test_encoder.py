@@ -25,9 +25,10 @@ def world(seed: int = 0) -> np.ndarray:
     return v
 
 
-def encoder(params: Params) -> Encoder:
+def encoder(params: Params, *, prune: bool = False) -> Encoder:
+    """The exhaustive encoder by default: these tests read every candidate's score."""
     return Encoder(sensor_id=3, params=params, codebook=CB,
-                   fmt=PayloadFormat.from_params(params), map_shape=SHAPE)
+                   fmt=PayloadFormat.from_params(params), map_shape=SHAPE, prune=prune)
 
 
 def window(values: np.ndarray, center) -> np.ndarray:
@@ -94,12 +95,14 @@ def test_free_bits_and_only_distortion_pick_full_resolution() -> None:
     assert min(v for k, v in choice.scores.items() if k != 1) > 1e-3
 
 
-def test_ties_go_to_the_smallest_theta() -> None:
-    """W = 0 and lambda = 0: every J is exactly 0, and the smallest theta wins."""
-    enc = encoder(Params(lambda_per_cell=0.0))
+@pytest.mark.parametrize("prune", [False, True])
+def test_ties_go_to_the_smallest_theta(prune: bool) -> None:
+    """W = 0 and lambda = 0: every J is exactly 0, and the smallest theta wins (pruning
+    cannot skip a candidate that could tie)."""
+    enc = encoder(Params(lambda_per_cell=0.0), prune=prune)
     c = (8, 8)
     choice = enc.choose(c, window(world(5), c), np.zeros(SHAPE), 0)
-    assert set(choice.scores.values()) == {0.0}
+    assert set(choice.scores.values()) == {0.0} and choice.pruned == ()
     assert choice.theta == 1
 
 
@@ -118,3 +121,66 @@ def test_the_payload_decodes_to_the_abstraction_the_sensor_predicted() -> None:
     np.testing.assert_array_equal(got.mean, choice.abstraction.mean)
     np.testing.assert_array_equal(got.variance, choice.abstraction.variance)
     assert choice.body_bits == 4 + 24 * CB.template(choice.theta).k
+
+
+# -- pruning (exact) ---------------------------------------------------------------------
+
+
+def test_pruning_with_no_weight_decodes_only_the_cheapest_template() -> None:
+    """W = 0: J = lambda exactly, so after theta = 10 (J = 0.05) every bound
+    lambda(theta) >= 0.2 exceeds it and nothing else is decoded."""
+    enc = encoder(Params(), prune=True)
+    c = (8, 8)
+    choice = enc.choose(c, window(world(), c), np.zeros(SHAPE), 0)
+    assert choice.theta == 10 and choice.scores == {10: pytest.approx(0.05)}
+    assert choice.pruned == tuple(th for th in CB.thetas if th != 10)
+
+
+def test_changed_cells_bound_what_a_candidate_changes() -> None:
+    """Outside changed_cells, decode_with and uncertainty_bound_with equal the set's own
+    decode bit for bit (what the pruning bound assumes)."""
+    p = Params()
+    values = world(4)
+    enc = encoder(p)
+    run_steps(enc, values, [(4, 4), (5, 5), (9, 9), (10, 10)], np.ones(SHAPE))
+    base_x = enc.decoder.decode().xhat
+    base_h = enc.decoder.uncertainty_bound()
+    for center in [(5, 6), (11, 11), (8, 8)]:
+        win = window(values, center)
+        for theta in CB.thetas:
+            _, ab = enc.candidate(theta, center, win, 4)
+            out = np.ones(base_x.size, dtype=bool)
+            changed = enc.decoder.changed_cells(ab)
+            out[changed] = False
+            assert set(ab.cells) <= set(changed)
+            assert np.array_equal(enc.decoder.decode_with(ab).xhat[out], base_x[out])
+            assert np.array_equal(enc.decoder.uncertainty_bound_with(ab)[out], base_h[out])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_pruned_choices_equal_the_exhaustive_search(seed: int) -> None:
+    """Two encoders, pruned and exhaustive, along the same random flight and weights
+    (path-like: near one row, zero elsewhere): the same theta and payload every step,
+    and the pruned one decodes fewer candidates."""
+    rng = np.random.default_rng(40 + seed)
+    values = world(seed)
+    rows = np.arange(SHAPE[0])[:, None]
+    W = np.exp(-((rows - rng.integers(3, 13)) ** 2) / 3.33) * np.ones(SHAPE)
+    p = Params(beta=float(rng.choice([0.5, 0.9])),
+               lambda_per_cell=float(rng.choice([0.005, 0.05])))
+    a, b = encoder(p, prune=True), encoder(p, prune=False)
+    center = (int(rng.integers(3, 13)), int(rng.integers(3, 13)))
+    decoded = 0
+    for t in range(10):
+        win = window(values, center)
+        ca, cb = [e.observe(center, win) or e.choose(center, win, W, t) for e in (a, b)]
+        assert (ca.theta, ca.payload) == (cb.theta, cb.payload), t
+        assert ca.scores[ca.theta] == cb.scores[cb.theta]
+        assert set(ca.scores) | set(ca.pruned) == set(CB.thetas)
+        decoded += len(ca.scores)
+        for e, c in ((a, ca), (b, cb)):
+            e.commit(c.abstraction)
+        step = rng.integers(-1, 2, size=2)
+        center = (int(np.clip(center[0] + step[0], 3, 12)),
+                  int(np.clip(center[1] + step[1], 3, 12)))
+    assert decoded < 10 * len(CB.thetas)
