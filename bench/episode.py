@@ -1,9 +1,12 @@
 """``tde bench episode``: wall time of one Scenario-1 episode and the projected full reproduction.
 
 Measures, in one run on the default map: the median wall time of a
-Scenario-1 episode (3 Sensors, l = 10, exhaustive encoder over the 10
+Scenario-1 episode (3 Sensors, l = 10, the encoder's exact search over the 10
 templates, quantised payloads) over ``--repeats`` seeded episodes, and one
-episode of every other variant of Tables 1 and 2. The projection of the
+episode of every other variant of Tables 1 and 2. Each timed Scenario-1 episode
+is also run with ``encoder_prune = false`` (every candidate decoded), alternating
+with the pruned run, and the two results must be identical: the ratio
+``prune_speedup`` is measured side by side. The projection of the
 whole reproduction (100 episodes of each Table 1 column and each Table 2
 column, AS and FI run in both square directions) divides the summed episode
 times by the number of workers (2 by default; the pool has no other
@@ -33,22 +36,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
-def _timed(grid, params, variant, direction, starts) -> float:
+def _timed(grid, params, variant, direction, starts):
+    """(wall seconds, the episode's summary) of one episode."""
     t0 = time.perf_counter()
-    run_episode(grid, params.replace(ell=variant.ell),
-                method(variant.method, direction=direction or "cw"), starts)
-    return time.perf_counter() - t0
+    r = run_episode(grid, params.replace(ell=variant.ell),
+                    method(variant.method, direction=direction or "cw"), starts)
+    return time.perf_counter() - t0, r.summary()
 
 
 def run(args: argparse.Namespace) -> int:
     grid, params = default_map(), Params()
     s1 = SCENARIOS["scenario1"]
     l10 = next(v for v in s1.variants if v.label == "l = 10")
-    times = []
+    times, exhaustive = [], []
     for i in range(args.repeats):
         starts = episode_starts(args.seed, i, s1.n_sensors, grid, params)
-        times.append(_timed(grid, params, l10, "", starts))
-        print(f"scenario1 l=10 episode {i + 1}/{args.repeats}: {times[-1]:.2f} s", file=sys.stderr)
+        dt, pruned = _timed(grid, params, l10, "", starts)
+        dt_all, full = _timed(grid, params.replace(encoder_prune=False), l10, "", starts)
+        if pruned != full:
+            raise RuntimeError(f"episode {i}: the pruned encoder changed the result")
+        times.append(dt)
+        exhaustive.append(dt_all)
+        print(f"scenario1 l=10 episode {i + 1}/{args.repeats}: {dt:.2f} s "
+              f"(every candidate decoded: {dt_all:.2f} s)", file=sys.stderr)
     per_variant: dict[str, float] = {}
     for scenario in SCENARIOS.values():
         starts = episode_starts(args.seed, 0, scenario.n_sensors, grid, params)
@@ -56,13 +66,15 @@ def run(args: argparse.Namespace) -> int:
             if v is l10:
                 per_variant[f"{scenario.name}/{v.label}"] = statistics.median(times)
                 continue
-            total = sum(_timed(grid, params, v, d, starts) for d in v.directions)
+            total = sum(_timed(grid, params, v, d, starts)[0] for d in v.directions)
             per_variant[f"{scenario.name}/{v.label}"] = total
             print(f"{scenario.name} {v.label}: {total:.2f} s", file=sys.stderr)
     projected = args.sims * sum(per_variant.values()) / max(1, args.workers)
     out = {
         "episode_s_median": statistics.median(times),
         "episode_s_all": times,
+        "episode_s_median_no_prune": statistics.median(exhaustive),
+        "prune_speedup": statistics.median(e / p for e, p in zip(exhaustive, times, strict=True)),
         "per_variant_episode_s": per_variant,
         "projected_full_reproduction_s": projected,
         "sims": args.sims,
@@ -72,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(out))
     else:
         print(f"Scenario-1 episode (3 Sensors, l = 10): median {out['episode_s_median']:.2f} s "
-              f"over {len(times)}")
+              f"over {len(times)}; every candidate decoded: "
+              f"{out['episode_s_median_no_prune']:.2f} s ({out['prune_speedup']:.2f}x)")
         print(f"projected Table 1 + Table 2 ({args.sims} episodes per column, "
               f"{args.workers} workers): {projected / 60:.1f} min")
     return 0

@@ -68,6 +68,9 @@ class Params:
     # has itself observed to be an obstacle only when no other route exists
     # (actor.planner, "Observed obstacles"). False gives the paper's planner exactly.
     avoid_observed_obstacles: bool = True
+    # The encoder skips candidates its lower bound proves cannot win (sensor.encoder,
+    # "Pruning"); the choice is the exhaustive search's. False decodes every candidate.
+    encoder_prune: bool = True
 
     def __post_init__(self) -> None:
         _check(self)
@@ -125,7 +128,7 @@ def load_params(path: str | Path, *, table: str = "params") -> Params:
 
 _INT_FIELDS = {"n_m", "n_a", "actor_view", "sensor_view", "T", "ell", "connectivity",
                "max_actor_steps"}
-_BOOL_FIELDS = {"transmit_variance", "avoid_observed_obstacles"}
+_BOOL_FIELDS = {"transmit_variance", "avoid_observed_obstacles", "encoder_prune"}
 _CELL_FIELDS = {"start", "goal"}
 
 

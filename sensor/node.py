@@ -83,7 +83,7 @@ class SensorLogic:
         self.route = tuple(route)
         self.encoder = Encoder(
             sensor_id=sensor_id, params=params, codebook=codebook, fmt=fmt,
-            map_shape=map_shape, thetas=thetas,
+            map_shape=map_shape, thetas=thetas, prune=params.encoder_prune,
         )
         self.view = params.sensor_view
         self.last_round = -1

@@ -64,6 +64,16 @@ def test_same_seed_same_episode(wall) -> None:
     assert a.summary() == b.summary() and a.thetas == b.thetas
 
 
+@pytest.mark.parametrize("name", ["tde", "greedy", "tde-single"])
+def test_the_pruned_encoder_gives_the_exhaustive_episode(wall, name: str) -> None:
+    """encoder_prune (default) against every candidate decoded: the same episode."""
+    starts = [(6, 6), (13, 8)] if name != "tde-single" else [(6, 6)]
+    ell = PARAMS.replace(ell=2)
+    a = run_episode(wall, ell, method(name), starts)
+    b = run_episode(wall, ell.replace(encoder_prune=False), method(name), starts)
+    assert a.summary() == b.summary() and a.thetas == b.thetas
+
+
 def test_fi_sends_every_cell_at_full_resolution_means_only(wall) -> None:
     res = run_episode(wall, PARAMS, method("fi"), [(5, 5)])
     sent = min(PARAMS.T + 1, res.steps)
