@@ -6,7 +6,6 @@ the template and what is wrong.
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -19,6 +18,7 @@ from common.codebook import (
     template_from_cells,
     template_from_grid,
 )
+from common.tomlfile import read_toml
 
 _TEMPLATE_KEYS = {"name", "grid", "height", "width", "groups"}
 
@@ -26,12 +26,7 @@ _TEMPLATE_KEYS = {"name", "grid", "height", "width", "groups"}
 def load_codebook_file(path: str | Path) -> Codebook:
     """Read a codebook from a TOML file (format in the module docstring)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CodebookError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
-        raise CodebookError(f"{path}: cannot read a TOML codebook: {e}") from None
+    data = read_toml(path, CodebookError)
     return codebook_from_mapping(data, source=str(path))
 
 

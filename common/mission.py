@@ -20,7 +20,6 @@ Sensor publishes, header included; Zenoh's framing is counted apart.
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
@@ -31,6 +30,7 @@ from common.grid import Cell, GridMap, window_fits
 from common.link_model import LinkBudget, LinkBudgetError
 from common.mission_fields import MissionError, _only, _Reader, _table, _toml_value
 from common.params import ConfigError, Params
+from common.tomlfile import read_toml
 
 METHODS = ("uninformed", "tde", "greedy", "tde-single", "as", "fi")
 SINGLE_SENSOR_METHODS = ("tde-single", "as", "fi")
@@ -228,14 +228,7 @@ _TOP_KEYS = {"mission", "params", "network", "link", "sensor", "vehicles"}
 def load_mission(path: str | Path) -> Mission:
     """Read and validate a mission TOML file (see the module docstring)."""
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise MissionError(f"{p}: no such mission file") from None
-    except IsADirectoryError:
-        raise MissionError(f"{p}: is a directory, not a mission file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise MissionError(f"{p}: not valid TOML: {e}") from None
+    data = read_toml(p, MissionError, what="mission file")
     return mission_from_mapping(data, source=str(p), base_dir=p.resolve().parent)
 
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -23,6 +22,7 @@ from typing import Any
 
 from common.errors import TdeError
 from common.grid import Cell
+from common.tomlfile import read_toml
 
 
 class ConfigError(TdeError, ValueError):
@@ -114,12 +114,7 @@ class Params:
 def load_params(path: str | Path, *, table: str = "params") -> Params:
     """Read :class:`Params` from a TOML file: the ``[table]`` table if present, else top level."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    data = read_toml(path, ConfigError)
     section = data.get(table, data)
     if not isinstance(section, dict):
         raise ConfigError(f"{path}: [{table}] must be a table")

@@ -16,11 +16,11 @@ import logging
 import signal
 import sys
 import threading
-import tomllib
 from pathlib import Path
 from typing import Any
 
 from common.errors import TdeError, UserError
+from common.tomlfile import read_toml
 
 # name -> (kind, default, help); kind: float, int, bool, pair (two ints), str
 SETTINGS: dict[str, tuple[str, Any, str]] = {
@@ -98,12 +98,7 @@ def load_settings(args: argparse.Namespace) -> dict[str, Any]:
     """Defaults, then the ``[vehicle]`` table of ``args.config``, then the flags."""
     settings = {name: default for name, (_, default, _) in SETTINGS.items()}
     if args.config is not None:
-        try:
-            data = tomllib.loads(args.config.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise UserError(f"{args.config}: no such file") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-            raise UserError(f"{args.config}: not valid TOML: {e}") from None
+        data = read_toml(args.config, UserError)
         table = data.get("vehicle", {})
         if not isinstance(table, dict):
             raise UserError(f"{args.config}: [vehicle] must be a table")
