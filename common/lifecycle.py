@@ -23,13 +23,13 @@ PARENT_POLL_S = 0.5
 log = logging.getLogger("tde.runtime")
 
 
-def install_stop(args: argparse.Namespace) -> threading.Event:
+def install_stop(args: argparse.Namespace, logger: logging.Logger = log) -> threading.Event:
     """SIGINT/SIGTERM (and, with --exit-with-parent, the parent's death) set the event."""
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     if getattr(args, "exit_with_parent", False):
-        watch_parent(stop, log)
+        watch_parent(stop, logger)
     return stop
 
 

@@ -13,9 +13,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
 from pathlib import Path
 from typing import Any
 
@@ -141,6 +139,7 @@ def build_config(sysid: int, s: dict[str, Any]) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from common.lifecycle import install_stop
     from sim.vehicle.mavlink_vehicle import Vehicle, WallClock
 
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
@@ -148,13 +147,7 @@ def run(args: argparse.Namespace) -> int:
     settings = load_settings(args)
     config = build_config(args.id, settings)
     vehicle = Vehicle(config, list(args.mavlink), WallClock(settings["speedup"]))
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    if args.exit_with_parent:
-        from common.lifecycle import watch_parent
-
-        watch_parent(stop, logging.getLogger("tde.vehicle"))
+    stop = install_stop(args, logging.getLogger("tde.vehicle"))
     try:
         print("READY", f"sysid={config.sysid}", *vehicle.endpoints, flush=True)
         mode = "lockstep" if config.lockstep else f"speed-up {settings['speedup']:g}"
