@@ -82,8 +82,6 @@ class ActorLogic:
         self.selection = selection
         n = map_shape[0] * map_shape[1]
         self.decoder = IncrementalDecoder(n)
-        # cells the Actor saw itself with x > eps (actor.planner, "Observed obstacles")
-        self.observed_blocked = np.zeros(map_shape, dtype=bool)
         self.position: Cell = params.start
         self.trajectory: list[Cell] = [params.start]
         self.sensor_positions: dict[int, Cell] = dict(sensor_starts or {})
@@ -100,8 +98,11 @@ class ActorLogic:
     def observe(self, cells: np.ndarray, values: np.ndarray) -> None:
         """Record the Actor's own exact observations (alpha_j x = o_j)."""
         self.decoder.observe_exact(cells, values)
-        flat = self.observed_blocked.reshape(-1)
-        flat[np.asarray(cells)] = np.asarray(values, dtype=np.float64) > self.params.eps
+
+    @property
+    def observed_blocked(self) -> np.ndarray:
+        """Cells the Actor saw itself with ``x > eps`` (actor.planner, "Observed obstacles")."""
+        return (self.decoder.exact > self.params.eps).reshape(self.map_shape)  # NaN: False
 
     def estimate(self) -> np.ndarray:
         """xhat*_t on the map grid, Eq. (decod_paper) over C^A_t."""

@@ -44,6 +44,13 @@ class IncrementalDecoder:
         self._upper = np.ones(n_cells)
 
     @property
+    def exact(self) -> np.ndarray:
+        """The exactly observed value of every cell, NaN elsewhere (read-only view)."""
+        view = self._cs.exact.view()
+        view.flags.writeable = False
+        return view
+
+    @property
     def constraint_set(self) -> ConstraintSet:
         """A copy of what was added so far."""
         return self._cs.copy()
