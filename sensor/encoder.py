@@ -120,13 +120,18 @@ class Encoder:
         order = sorted(self.thetas, key=lambda th: (p.lam(self.codebook.template(th).k),
                                                     rank[th]))
         base = self._base_terms(w, seen) if self.prune else None
+        outside: dict[bytes, np.ndarray] = {}  # cells -> mask off changed_cells (same for most)
         best: tuple[float, int, SensorMessage, Abstraction] | None = None
         scores: dict[int, float] = {}
         pruned: list[int] = []
         for theta in order:
             msg, ab = self.candidate(theta, center, window_values, t)
             if best is not None and base is not None:
-                bound = self._lower_bound(base, ab)
+                key = ab.cells.tobytes()
+                if key not in outside:
+                    outside[key] = np.ones(w.size, dtype=bool)
+                    outside[key][self.decoder.changed_cells(ab)] = False
+                bound = self._lower_bound(base, outside[key], ab.k)
                 if bound > best[0] + PRUNE_RTOL * max(1.0, abs(best[0])):
                     pruned.append(theta)
                     continue
@@ -157,14 +162,12 @@ class Encoder:
         d[seen] = (w[seen] * (self.observed[seen] - xhat[seen])) ** 2
         return d, (w * self.decoder.uncertainty_bound()) ** 2
 
-    def _lower_bound(self, base: tuple[np.ndarray, np.ndarray], ab: Abstraction) -> float:
-        """``lambda + beta D_out + (1 - beta) H_out``: no lower J is possible for ``ab``."""
+    def _lower_bound(self, base: tuple[np.ndarray, np.ndarray], out: np.ndarray, k: int) -> float:
+        """``lambda + beta D_out + (1 - beta) H_out`` over the cells ``out`` a candidate of
+        ``k`` compressed cells leaves unchanged: no lower J is possible for it."""
         d, h = base
-        out = np.ones(d.size, dtype=bool)
-        out[self.decoder.changed_cells(ab)] = False
         p = self.params
-        return p.beta * float(np.sum(d[out])) + (1.0 - p.beta) * float(np.sum(h[out])) \
-            + p.lam(ab.k)
+        return p.beta * float(np.sum(d[out])) + (1.0 - p.beta) * float(np.sum(h[out])) + p.lam(k)
 
     def commit(self, abstraction: Abstraction) -> None:
         """Add the sent abstraction to C_t^s (what the Actor now also has from this Sensor)."""
