@@ -1,18 +1,18 @@
-"""The bit-exact codec (eq:bit_abstr): bit counts, hand-built payloads, round trips, bad bytes."""
+"""The bit-exact codec (eq:bit_abstr): bit counts, hand-built payloads, round trips, encoding
+errors and placing a message on the map."""
 
 from __future__ import annotations
 
-import contextlib
 import math
-import struct
 
 import numpy as np
 import pytest
+from codec_helpers import CB, FMT, FMT_NO_VAR, FORMATS, MAP, _msg, _valid
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from common.codebook import Codebook, CodebookError, Template, default_codebook
+from common.codebook import Codebook, CodebookError, Template
 from common.codec import (
     FORMAT_VERSION,
     HEADER_BYTES,
@@ -26,15 +26,6 @@ from common.codec import (
 from common.compression import compress, place
 from common.constraints import Abstraction
 from common.params import Params
-
-CB = default_codebook()
-FMT = PayloadFormat()
-FMT_NO_VAR = PayloadFormat(transmit_variance=False)
-MAP = (64, 64)
-
-
-def _msg(theta: int, mean, variance, *, sensor_id=1, t=7, position=(10, 20)) -> SensorMessage:
-    return SensorMessage(sensor_id, t, position, theta, np.asarray(mean), variance)
 
 
 def _bits(data: bytes) -> str:
@@ -137,15 +128,6 @@ def test_hand_built_odd_widths_custom_format():
 
 # -- round trips ---------------------------------------------------------------------------
 
-FORMATS = [
-    FMT,
-    FMT_NO_VAR,
-    PayloadFormat(n_m=2),
-    PayloadFormat(n_m=64, n_a=4),
-    PayloadFormat(n_m=16, n_a=8, transmit_variance=False),
-    PayloadFormat(n_m=10, n_a=5),
-]
-
 
 @settings(derandomize=True, deadline=None, max_examples=150)
 @given(
@@ -190,157 +172,6 @@ def test_out_of_range_values_are_clamped():
     data = encode_message(_msg(10, [1.5], np.array([-0.1])), CB, FMT)
     back = decode_message(data, CB, FMT, MAP)
     assert back.mean[0] == 1.0 and back.variance[0] == 0.0
-
-
-# -- decoding bad bytes ---------------------------------------------------------------
-
-
-def _valid(theta: int = 3, fmt: PayloadFormat = FMT) -> bytes:
-    k = CB.template(theta).k
-    return encode_message(_msg(theta, np.linspace(0, 1, k), np.linspace(0, 0.25, k)), CB, fmt)
-
-
-@pytest.mark.parametrize("theta", [1, 10])
-def test_every_truncation_is_rejected(theta):
-    data = _valid(theta)
-    for n in range(len(data)):
-        with pytest.raises(CodecError, match="truncated"):
-            decode_message(data[:n], CB, FMT, MAP)
-
-
-@pytest.mark.parametrize("extra", [b"\x00", b"\x01", b"\x00" * 20])
-def test_extra_bytes_are_rejected(extra):
-    with pytest.raises(CodecError, match="too long"):
-        decode_message(_valid() + extra, CB, FMT, MAP)
-
-
-def test_non_zero_padding_is_rejected():
-    data = _valid(10)  # 28 body bits: the last 4 bits are padding
-    for bit in range(4):
-        bad = data[:-1] + bytes([data[-1] | (1 << bit)])
-        with pytest.raises(CodecError, match="padding"):
-            decode_message(bad, CB, FMT, MAP)
-
-
-def test_unknown_version_is_rejected():
-    data = _valid()
-    for version in (0, 2, 255):
-        with pytest.raises(CodecError, match="version"):
-            decode_message(bytes([version]) + data[1:], CB, FMT, MAP)
-
-
-def test_theta_not_in_codebook_is_rejected():
-    data = bytearray(_valid(10))
-    for code in range(10, 16):  # theta 11 .. 16
-        data[HEADER_BYTES] = (code << 4) | (data[HEADER_BYTES] & 0x0F)
-        with pytest.raises(CodecError, match=f"theta={code + 1} is not in the codebook"):
-            decode_message(bytes(data), CB, FMT, MAP)
-
-
-@pytest.mark.parametrize(
-    ("position", "fault"),
-    [
-        ((64, 10), "off the"),
-        ((10, 70), "off the"),
-        ((2, 10), "does not fit"),
-        ((10, 61), "does not fit"),
-        ((0, 0), "does not fit"),
-    ],
-)
-def test_bad_positions_are_rejected(position, fault):
-    data = encode_message(_msg(10, [0.5], np.array([0.0]), position=position), CB, FMT)
-    with pytest.raises(CodecError, match=fault):
-        decode_message(data, CB, FMT, MAP)
-
-
-@pytest.mark.parametrize("data", ["text", None, 12, [1, 2, 3]])
-def test_non_bytes_are_rejected(data):
-    with pytest.raises(CodecError, match="must be bytes"):
-        decode_message(data, CB, FMT, MAP)
-
-
-def test_bytearray_and_memoryview_accepted():
-    data = _valid()
-    for form in (bytearray(data), memoryview(data)):
-        assert decode_message(form, CB, FMT, MAP).theta == 3
-
-
-def _check_accepted(data: bytes, fmt: PayloadFormat) -> None:
-    """A decoded payload is in range and canonical: re-encoding gives the same bytes."""
-    msg = decode_message(data, CB, fmt, MAP)
-    assert msg.theta in CB.thetas
-    assert np.all((msg.mean >= 0) & (msg.mean <= 1))
-    if msg.variance is not None:
-        assert np.all((msg.variance >= 0) & (msg.variance <= 0.25))
-    assert encode_message(msg, CB, fmt) == data
-
-
-@settings(derandomize=True, deadline=None, max_examples=400)
-@given(
-    data=st.binary(max_size=200),
-    prefix=st.sampled_from(["none", "version", "header"]),
-    row=st.integers(3, MAP[0] - 4),
-    fmt=st.sampled_from(FORMATS),
-)
-def test_random_bytes_only_raise_codec_error(data, prefix, row, fmt):
-    """Random bytes, behind nothing, a valid version byte, or a whole valid header."""
-    if prefix == "version":
-        data = bytes([FORMAT_VERSION]) + data
-    elif prefix == "header":
-        data = struct.pack(">BBHHH", FORMAT_VERSION, 9, 99, row, MAP[1] - 4 - row % 5) + data
-    with contextlib.suppress(CodecError):
-        _check_accepted(data, fmt)
-
-
-@settings(derandomize=True, deadline=None, max_examples=200)
-@given(theta=st.integers(1, 10), fmt=st.sampled_from(FORMATS), seed=st.integers(0, 2**32 - 1))
-def test_random_bodies_of_the_right_length(theta, fmt, seed):
-    """Random body bits behind a valid header and theta: accepted iff the padding is zero."""
-    k = CB.template(theta).k
-    n_body = fmt.body_bits(k)
-    rng = np.random.default_rng(seed)
-    bits = rng.integers(0, 2, 8 * (fmt.payload_bytes(k) - HEADER_BYTES), dtype=np.uint8)
-    bits[: fmt.n_a] = [int(b) for b in format(theta - 1, f"0{fmt.n_a}b")]
-    header = struct.pack(">BBHHH", FORMAT_VERSION, 0, 0, 10, 10)
-    data = header + np.packbits(bits).tobytes()
-    if bits[n_body:].any():
-        with pytest.raises(CodecError, match="padding"):
-            decode_message(data, CB, fmt, MAP)
-    else:
-        _check_accepted(data, fmt)
-
-
-@settings(derandomize=True, deadline=None, max_examples=300)
-@given(
-    theta=st.integers(1, 10),
-    fmt=st.sampled_from(FORMATS),
-    flips=st.lists(st.integers(0, 10_000), max_size=4),
-    cut=st.integers(0, 400),
-    tail=st.binary(max_size=3),
-)
-def test_mutated_payloads_only_raise_codec_error(theta, fmt, flips, cut, tail):
-    data = bytearray(_valid(theta, fmt))
-    for f in flips:
-        bit = f % (8 * len(data))
-        data[bit // 8] ^= 0x80 >> (bit % 8)
-    mutated = bytes(data[: max(len(data) - cut, 0)] if cut < 200 else data) + tail
-    with contextlib.suppress(CodecError):
-        _check_accepted(mutated, fmt)
-
-
-def test_single_bit_flips_in_the_body_decode_or_raise_codec_error():
-    data = _valid(5)
-    outcomes = {"ok": 0, "error": 0}
-    for bit in range(8 * HEADER_BYTES, 8 * len(data)):
-        bad = bytearray(data)
-        bad[bit // 8] ^= 0x80 >> (bit % 8)
-        try:
-            _check_accepted(bytes(bad), FMT)
-            outcomes["ok"] += 1
-        except CodecError:
-            outcomes["error"] += 1
-    # flips of value bits decode to other values; flips of theta or padding bits are rejected
-    assert outcomes["ok"] > 0 and outcomes["error"] > 0
 
 
 # -- encoding errors ----------------------------------------------------------------------
