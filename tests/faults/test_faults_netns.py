@@ -26,7 +26,7 @@ from pathlib import Path
 import netns_helpers
 import pytest
 from netns_helpers import ROOT
-from runtime.test_launch import Proc, mission_file, round_of
+from runtime.launch_helpers import Proc, mission_file, round_of
 
 from deploy.netns import EmulatedNetwork, LinkSpec
 

@@ -9,15 +9,17 @@ drops with ``time.monotonic()``). Every test prints ``MEASURE`` lines (run with
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
-from runtime.test_launch import Proc, cleanup, mission_file, round_of, start_sensor_proc
+from runtime.launch_helpers import Proc, cleanup, mission_file, round_of, start_sensor_proc
 
 from actor.payload_log import logged_rounds, read_log
 from common.codebook import default_codebook
@@ -82,6 +84,21 @@ def first_drop(tmp_path: Path, sid: int, after: float) -> float:
 
 def sensors(procs, tmp_path, args, port) -> list[Proc]:
     return [start_sensor_proc(procs, tmp_path, args, i, port) for i in (1, 2)]
+
+
+@contextlib.contextmanager
+def two_sensor_mission(tmp_path: Path, mission_text: str) -> Iterator[tuple[Proc, Proc, Proc]]:
+    """The Actor and Sensors 1 and 2 as processes on a free port, the mission at round 2.
+
+    Yields (actor, s1, s2); every process is killed on the way out.
+    """
+    args = mission_file(tmp_path, mission_text)
+    port = free_port()
+    with cleanup() as procs:
+        actor = actor_proc(procs, tmp_path, args, port)
+        s1, s2 = sensors(procs, tmp_path, args, port)
+        actor.wait_line(lambda line: round_of(line) == 2, timeout=40)
+        yield actor, s1, s2
 
 
 # ------------------------------------------------------------------ the Actor restarted
@@ -152,12 +169,7 @@ def test_actor_sigkilled_mid_round_loses_nothing_it_accepted(tmp_path) -> None:
 # ------------------------------------------------------------------ Sensors
 @pytest.mark.timeout(60)
 def test_a_sigkilled_sensor_is_noticed_within_a_second(tmp_path) -> None:
-    args = mission_file(tmp_path, SMALL.format(deadline=10, T=10))
-    port = free_port()
-    with cleanup() as procs:
-        actor = actor_proc(procs, tmp_path, args, port)
-        s1, s2 = sensors(procs, tmp_path, args, port)
-        actor.wait_line(lambda line: round_of(line) == 2, timeout=40)
+    with two_sensor_mission(tmp_path, SMALL.format(deadline=10, T=10)) as (actor, s1, s2):
         killed = time.monotonic()
         os.killpg(s2.p.pid, signal.SIGKILL)
         actor.wait_line(lambda line: line == "DONE", timeout=40)
@@ -171,13 +183,8 @@ def test_a_sigkilled_sensor_is_noticed_within_a_second(tmp_path) -> None:
 
 @pytest.mark.timeout(60)
 def test_a_frozen_sensor_is_dropped_within_two_seconds_and_taken_back(tmp_path) -> None:
-    args = mission_file(tmp_path, SMALL.format(deadline=10, T=40)
-                        + "[network]\nlease_ms = 1000\n")
-    port = free_port()
-    with cleanup() as procs:
-        actor = actor_proc(procs, tmp_path, args, port)
-        s1, s2 = sensors(procs, tmp_path, args, port)
-        actor.wait_line(lambda line: round_of(line) == 2, timeout=40)
+    mission_text = SMALL.format(deadline=10, T=40) + "[network]\nlease_ms = 1000\n"
+    with two_sensor_mission(tmp_path, mission_text) as (actor, s1, s2):
         stopped = time.monotonic()
         os.kill(s2.p.pid, signal.SIGSTOP)
         # resume as soon as the Actor runs a round without it (ROUND t ACTIVE ...), so the
