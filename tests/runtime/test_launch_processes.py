@@ -60,18 +60,23 @@ def test_killed_sensor_is_dropped_restarted_one_rejoins_garbage_is_counted(tmp_p
             rogue.flush(2.0)
         finally:
             rogue.close()
+        killed_at = actor.latest_round()
+        t_kill = time.monotonic()  # CLOCK_MONOTONIC: the same clock as the Actor's "at"
         os.killpg(s2.p.pid, signal.SIGKILL)  # no goodbye: the token vanishes with the link
         s2.wait(10)
-        killed_at = actor.latest_round()
         s2b = start_sensor_proc(procs, tmp_path, args, 2, port, tag="b")
         actor.wait_line(lambda line: line == "DONE", timeout=120)
         assert actor.wait() == 0 and s1.wait() == 0 and s2b.wait() == 0
     s = json.loads((tmp_path / "actor" / "summary.json").read_text())
     events = [(e["sensor"], e["event"]) for e in s["runtime"]["membership"]]
     assert events == [(2, "left"), (2, "joined")], s["runtime"]["membership"]
-    left_t, joined_t = (e["t"] for e in s["runtime"]["membership"])
-    # noticed at the start of the round after the one the kill interrupted
-    assert 3 < left_t <= killed_at + 2 and left_t < joined_t <= 60
+    left, joined = s["runtime"]["membership"]
+    left_t, joined_t = left["t"], joined["t"]
+    # ROUND lines are printed at a round's end, and a round or two may be under way when
+    # the kill lands, so the round it is noticed in is not pinned; what matters is that
+    # the lost token, not the 30 s round deadline, dropped it
+    assert killed_at < left_t < joined_t <= 60
+    assert 0 < left["at"] - t_kill < 10.0, (left["at"], t_kill)
     assert s["runtime"]["deadline_misses"] == 0  # the dead Sensor never stalled a round
     assert s["links"]["1"]["accepted_messages"] == 61
     assert 0 < s["links"]["2"]["accepted_messages"] < 61
