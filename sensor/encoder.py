@@ -18,15 +18,18 @@ Units: map values in [0, 1]; J is dimensionless.
 
 Pruning (exact, on by default)
 ------------------------------
-A candidate changes ``xhat`` and ``h`` only on the cells
+``H(theta)`` needs no decode: ``h`` is Eq. (bounds) of the interval bounds Eq.
+(x_bounds), which :meth:`~common.decoder_incremental.IncrementalDecoder.uncertainty_bound_with`
+computes directly. A candidate changes ``xhat`` only on the cells
 :meth:`~common.decoder_incremental.IncrementalDecoder.changed_cells` names;
-elsewhere both equal the set's own decode bit for bit. So
-``J(theta) >= lambda(theta) + beta D_out + (1 - beta) H_out``, the sums taken over
-the other cells with the set's own decode. Candidates are tried in increasing
-``lambda``; one whose bound exceeds the best J so far by more than a rounding
-margin (``PRUNE_RTOL``) cannot win, not even a tie, and is not decoded. The choice
-(theta, payload) is the exhaustive search's; ``prune=False`` scores every
-candidate (``EncoderChoice.scores`` then holds all of them).
+elsewhere it equals the set's own decode bit for bit. So
+``J(theta) >= lambda(theta) + beta D_out + (1 - beta) H(theta)``, ``D_out`` summed
+over the other cells with the set's own decode (D >= 0 on the changed ones).
+Candidates are decoded best bound first (ties by theta's rank); once a bound exceeds
+the best J so far by more than a rounding margin (``PRUNE_RTOL``) that candidate and
+every later one cannot win, not even a tie, and are not decoded. The choice (theta,
+payload) is the exhaustive search's; ``prune=False`` scores every candidate
+(``EncoderChoice.scores`` then holds all of them).
 """
 
 from __future__ import annotations
@@ -49,8 +52,9 @@ PRUNE_RTOL = 1e-9
 
 @dataclass(frozen=True)
 class EncoderChoice:
-    """The selected abstraction theta*_t, its payload and the score J of each candidate
-    decoded (every candidate unless pruned; ``pruned`` lists the others)."""
+    """The selected abstraction theta*_t, its payload, the score J of each candidate
+    decoded (every candidate unless pruned; ``pruned`` lists the others) and the lower
+    bound on J of every candidate (``bounds``, the pruning bound of the module text)."""
 
     theta: int
     message: SensorMessage
@@ -59,6 +63,7 @@ class EncoderChoice:
     body_bits: int
     scores: dict[int, float]
     pruned: tuple[int, ...] = ()
+    bounds: dict[int, float] | None = None
 
 
 class Encoder:
@@ -117,28 +122,32 @@ class Encoder:
         seen = ~np.isnan(self.observed)
         p = self.params
         rank = {theta: i for i, theta in enumerate(self.thetas)}  # ties: the first theta
-        order = sorted(self.thetas, key=lambda th: (p.lam(self.codebook.template(th).k),
-                                                    rank[th]))
-        base = self._base_terms(w, seen) if self.prune else None
+        base = self._base_terms(w, seen)
         outside: dict[bytes, np.ndarray] = {}  # cells -> mask off changed_cells (same for most)
+        cands = []
+        for theta in self.thetas:
+            msg, ab = self.candidate(theta, center, window_values, t)
+            H = float(np.sum((w * self.decoder.uncertainty_bound_with(ab)) ** 2))
+            key = ab.cells.tobytes()
+            if key not in outside:
+                outside[key] = np.ones(w.size, dtype=bool)
+                outside[key][self.decoder.changed_cells(ab)] = False
+            bound = p.beta * float(np.sum(base[outside[key]])) + (1.0 - p.beta) * H + p.lam(ab.k)
+            cands.append((bound, rank[theta], theta, msg, ab, H))
+        # best bound first, with or without pruning: the decodes a pruned search makes are
+        # then a prefix of the exhaustive one's, so even the rounding of J is the same
+        cands.sort(key=lambda c: c[:2])
         best: tuple[float, int, SensorMessage, Abstraction] | None = None
         scores: dict[int, float] = {}
         pruned: list[int] = []
-        for theta in order:
-            msg, ab = self.candidate(theta, center, window_values, t)
-            if best is not None and base is not None:
-                key = ab.cells.tobytes()
-                if key not in outside:
-                    outside[key] = np.ones(w.size, dtype=bool)
-                    outside[key][self.decoder.changed_cells(ab)] = False
-                bound = self._lower_bound(base, outside[key], ab.k)
-                if bound > best[0] + PRUNE_RTOL * max(1.0, abs(best[0])):
-                    pruned.append(theta)
-                    continue
+        for bound, _, theta, msg, ab, H in cands:
+            if self.prune and best is not None and (
+                bound > best[0] + PRUNE_RTOL * max(1.0, abs(best[0]))
+            ):
+                pruned.append(theta)  # and so is every later one (bounds only grow)
+                continue
             xhat = self.decoder.decode_with(ab).xhat
-            h = self.decoder.uncertainty_bound_with(ab)
             D = float(np.sum((w[seen] * (self.observed[seen] - xhat[seen])) ** 2))
-            H = float(np.sum((w * h) ** 2))
             score = p.beta * D + (1.0 - p.beta) * H + p.lam(ab.k)  # J_t(theta)
             scores[theta] = score
             if best is None or (score, rank[theta]) < (best[0], rank[best[1]]):
@@ -153,21 +162,15 @@ class Encoder:
             body_bits=self.fmt.body_bits(ab.k),
             scores=scores,
             pruned=tuple(sorted(pruned)),
+            bounds={c[2]: c[0] for c in cands},
         )
 
-    def _base_terms(self, w: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-cell D and H terms of the set's own decode (no candidate), shape (N,) each."""
+    def _base_terms(self, w: np.ndarray, seen: np.ndarray) -> np.ndarray:
+        """Per-cell D terms of the set's own decode (no candidate), shape (N,)."""
         xhat = self.decoder.decode().xhat
         d = np.zeros_like(w)
         d[seen] = (w[seen] * (self.observed[seen] - xhat[seen])) ** 2
-        return d, (w * self.decoder.uncertainty_bound()) ** 2
-
-    def _lower_bound(self, base: tuple[np.ndarray, np.ndarray], out: np.ndarray, k: int) -> float:
-        """``lambda + beta D_out + (1 - beta) H_out`` over the cells ``out`` a candidate of
-        ``k`` compressed cells leaves unchanged: no lower J is possible for it."""
-        d, h = base
-        p = self.params
-        return p.beta * float(np.sum(d[out])) + (1.0 - p.beta) * float(np.sum(h[out])) + p.lam(k)
+        return d
 
     def commit(self, abstraction: Abstraction) -> None:
         """Add the sent abstraction to C_t^s (what the Actor now also has from this Sensor)."""

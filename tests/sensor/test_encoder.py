@@ -177,6 +177,11 @@ def test_pruned_choices_equal_the_exhaustive_search(seed: int) -> None:
         assert (ca.theta, ca.payload) == (cb.theta, cb.payload), t
         assert ca.scores[ca.theta] == cb.scores[cb.theta]
         assert set(ca.scores) | set(ca.pruned) == set(CB.thetas)
+        # the bound holds for every candidate, and whatever was pruned was beaten by it
+        for theta, score in cb.scores.items():
+            assert cb.bounds[theta] <= score + 1e-12 * max(1.0, score), (t, theta)
+            assert ca.bounds[theta] == cb.bounds[theta]
+        assert all(ca.bounds[th] > ca.scores[ca.theta] for th in ca.pruned)
         decoded += len(ca.scores)
         for e, c in ((a, ca), (b, cb)):
             e.commit(c.abstraction)
