@@ -110,8 +110,13 @@ def kkt_residuals(
     C = p.radius.size
     v = p.cone_vectors(x)
     nv = np.sqrt(np.bincount(p.cone, weights=v * v, minlength=C))
-    mu = np.maximum(np.bincount(p.cone, weights=m.lam * v, minlength=C), 0.0) / np.maximum(
-        nv * nv, 1e-300
+    # mu = <lam, v> / ||v||^2; at the centre (||v|| ~ 0, deep inside a ball) the ratio is
+    # rounding noise and lam itself must vanish, which ``off`` then checks
+    mu = np.where(
+        nv > 1e-12,
+        np.maximum(np.bincount(p.cone, weights=m.lam * v, minlength=C), 0.0)
+        / np.maximum(nv * nv, 1e-300),
+        0.0,
     )
     off = np.sqrt(np.bincount(p.cone, weights=(m.lam - mu[p.cone] * v) ** 2, minlength=C))
     off = np.where(p.radius <= 1e-12, 0.0, off)

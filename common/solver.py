@@ -8,7 +8,8 @@ status is mapped explicitly onto :class:`SolverStatus`; bad problem data or sett
 raise :class:`SolverError`. No other module talks to Clarabel.
 
 :func:`solve_ball_projection` / :func:`solve_ball_projection_lazily` solve a
-:class:`common.projection.BallProjection` (the decoder's QP) with Clarabel. The problem,
+:class:`common.projection.BallProjection` (the decoder's QP) with Clarabel, one unknown per
+class of interchangeable variables (:func:`symmetry_classes`). The problem,
 its certificate and the other methods live in :mod:`common.projection` and
 :mod:`common.projection_newton`.
 """
@@ -151,21 +152,59 @@ def _settings(overrides: dict[str, object] | None) -> clarabel.DefaultSettings:
 # -- the decoder's projection problem through Clarabel --------------------------------
 
 
+def symmetry_classes(p: BallProjection) -> tuple[np.ndarray, np.ndarray]:
+    """Classes of interchangeable variables: the same column of ``G``, the same cones
+    (with multiplicity), the same ``lo``, ``hi`` and ``c``. Returns each variable's class
+    and each class's size.
+
+    Swapping two variables of a class maps the problem onto itself (the cone norms are
+    symmetric in their entries), and the solution is unique (the objective is strictly
+    convex), so they are equal at the optimum: solving for one value per class is exact.
+    """
+    n = p.n
+    Gc = sp.csc_matrix(p.G)
+    Gc.sort_indices()
+    ind, dat, ptr = Gc.indices, Gc.data, Gc.indptr
+    live = np.flatnonzero(p.var >= 0)
+    o = np.lexsort((p.cone[live], p.var[live]))
+    ev, ec = p.var[live][o], p.cone[live][o]
+    cptr = np.searchsorted(ev, np.arange(n + 1))
+    box = np.stack([p.lo, p.hi, p.c], axis=1)
+    seen: dict[tuple, int] = {}
+    cls = np.empty(n, dtype=np.int64)
+    for j in range(n):
+        key = (ind[ptr[j] : ptr[j + 1]].tobytes(), dat[ptr[j] : ptr[j + 1]].tobytes(),
+               ec[cptr[j] : cptr[j + 1]].tobytes(), box[j].tobytes())
+        cls[j] = seen.setdefault(key, len(seen))
+    return cls, np.bincount(cls, minlength=len(seen))
+
+
 def solve_ball_projection(
     p: BallProjection,
     settings: dict[str, object] | None = None,
+    *,
+    merge: bool = True,
 ) -> tuple[ConicSolution, Multipliers]:
     """The BallProjection through Clarabel (cones as ``||raw_g - m_g 1|| <= r_g``, with a
     free centre ``m_g`` per centred cone; the objective as ``1/2 x^T x - c^T x``).
 
+    ``merge`` (default): one unknown ``z_k`` per :func:`symmetry_classes` class of ``w_k``
+    variables, so the objective becomes ``1/2 sum_k w_k z_k^2 - w_k c_k z_k``, a row's
+    coefficient the sum over the class, and a class's ``w`` entries in a cone one entry
+    ``sqrt(w) (z_k - m_g)`` (the same norm); the problem is the same, only smaller.
     Returns the solution (``x`` cut to the n variables) and its multipliers in the
     convention of :func:`common.projection.kkt_residuals`.
     """
     n, C = p.n, p.radius.size
+    cls, w = symmetry_classes(p) if merge else (np.arange(n), np.ones(n, dtype=np.int64))
+    K = int(w.size)
+    rep = np.zeros(K, dtype=np.int64)
+    rep[cls[::-1]] = np.arange(n)[::-1]  # the first variable of each class
     centred = np.isnan(p.centre)
     nq = int(centred.sum())
-    mcol = n + np.cumsum(centred) - 1
-    G = p.G.tocoo()
+    mcol = K + np.cumsum(centred) - 1
+    G = (sp.csr_matrix(p.G) @ sp.csr_matrix((np.ones(n), (np.arange(n), cls)),
+                                            shape=(n, K))).tocoo()
     eq = p.l == p.u
     ine = np.flatnonzero(~eq)
     n_eq = int(eq.sum())
@@ -173,11 +212,15 @@ def solve_ball_projection(
     pos[eq] = np.arange(n_eq)
     pos[ine] = n_eq + np.arange(ine.size)
     low = ~eq[G.row]
-    # box rows the rows and cones do not already imply (margin 1e-6)
-    need_hi = np.flatnonzero(p.implied_hi > p.hi - 1e-6) if p.implied_hi is not None else None
-    need_lo = np.flatnonzero(p.implied_lo < p.lo + 1e-6) if p.implied_lo is not None else None
-    need_hi = np.arange(n) if need_hi is None else need_hi
-    need_lo = np.arange(n) if need_lo is None else need_lo
+    # box rows the rows and cones do not already imply (margin 1e-6), per class
+    lo, hi = p.lo[rep], p.hi[rep]
+    need_hi = np.ones(K, dtype=bool)
+    need_lo = np.ones(K, dtype=bool)
+    if p.implied_hi is not None:
+        need_hi = np.bincount(cls, weights=p.implied_hi > p.hi - 1e-6, minlength=K) > 0
+    if p.implied_lo is not None:
+        need_lo = np.bincount(cls, weights=p.implied_lo < p.lo + 1e-6, minlength=K) > 0
+    need_hi, need_lo = np.flatnonzero(need_hi), np.flatnonzero(need_lo)
     base = n_eq + 2 * ine.size
     nb = need_hi.size + need_lo.size
     rows = [
@@ -188,29 +231,39 @@ def solve_ball_projection(
     ]
     cols = [G.col, G.col[low], need_hi, need_lo]
     data = [G.data, -G.data[low], np.ones(need_hi.size), -np.ones(need_lo.size)]
-    b_lin = np.concatenate([p.u[eq], p.u[ine], -p.l[ine], p.hi[need_hi], -p.lo[need_lo]])
-    # second-order cones (t, y): t = r_g, y_e = raw_e - centre_g
-    order = np.argsort(p.cone, kind="stable")
-    cone, var, val = p.cone[order], p.var[order], p.val[order]
+    b_lin = np.concatenate([p.u[eq], p.u[ine], -p.l[ine], hi[need_hi], -lo[need_lo]])
+    # cone entries: a class's entries in one cone become one entry of weight sqrt(count);
+    # constants stay one entry each
+    free_e = p.var >= 0
+    unit = np.where(free_e, cls[np.maximum(p.var, 0)], -1 - np.arange(p.cone.size))
+    keys, entry = np.unique(np.stack([p.cone, unit], axis=1), axis=0, return_inverse=True)
+    entry = entry.ravel()
+    count = np.bincount(entry, minlength=keys.shape[0]).astype(float)
+    cone, evar = keys[:, 0], keys[:, 1]
+    free = evar >= 0
+    val = np.zeros(keys.shape[0])
+    val[entry[~free_e]] = p.val[~free_e]
+    wt = np.sqrt(count)
+    # second-order cones (t, y): t = r_g, y_e = wt_e (raw_e - centre_g); entries by cone
     cnt = np.bincount(cone, minlength=C)
     start = b_lin.size + np.cumsum(cnt + 1) - (cnt + 1)
     erow = start[cone] + 1 + np.arange(cone.size) - (np.cumsum(cnt) - cnt)[cone]
-    free = var >= 0
     cc = centred[cone]
     b_soc = np.zeros(int(C + cnt.sum()))
     b_soc[start - b_lin.size] = p.radius
-    b_soc[erow - b_lin.size] = np.where(free, 0.0, val) - np.where(cc, 0.0, p.centre[cone])
+    b_soc[erow - b_lin.size] = wt * (np.where(free, 0.0, val)
+                                     - np.where(cc, 0.0, p.centre[cone]))
     rows += [erow[free], erow[cc]]
-    cols += [var[free], mcol[cone[cc]]]
-    data += [-np.ones(int(free.sum())), np.ones(int(cc.sum()))]
+    cols += [evar[free], mcol[cone[cc]]]
+    data += [-wt[free], wt[cc]]
     b = np.concatenate([b_lin, b_soc])
     A = sp.csc_matrix(
-        (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))), shape=(b.size, n + nq)
+        (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))), shape=(b.size, K + nq)
     )
-    P = sp.diags(np.r_[np.ones(n), np.zeros(nq)], format="csc")
+    P = sp.diags(np.r_[w.astype(float), np.zeros(nq)], format="csc")
     sol = solve_conic(
         P,
-        np.r_[-p.c, np.zeros(nq)],
+        np.r_[-w * p.c[rep], np.zeros(nq)],
         A,
         b,
         n_zero=n_eq,
@@ -222,13 +275,13 @@ def solve_ball_projection(
     y = np.empty(p.l.size)
     y[eq] = z[:n_eq]
     y[ine] = z[n_eq : n_eq + ine.size] - z[n_eq + ine.size : base]
-    lam = np.empty(p.cone.size)
-    lam[order] = -z[erow]
-    yb = np.zeros(n)
-    yb[need_hi] += z[base : base + need_hi.size]
-    yb[need_lo] -= z[base + need_hi.size : base + nb]
-    mult = Multipliers(y, yb, lam)
-    return ConicSolution(sol.x[:n], sol.status, sol.iterations, sol.solve_time, z), mult
+    lam = -z[erow][entry] / wt[entry]  # a class's share, per original entry
+    ybk = np.zeros(K)
+    ybk[need_hi] += z[base : base + need_hi.size]
+    ybk[need_lo] -= z[base + need_hi.size : base + nb]
+    mult = Multipliers(y, ybk[cls] / w[cls], lam)
+    x = sol.x[:K][cls] if sol.x.size else np.full(n, np.nan)
+    return ConicSolution(x, sol.status, sol.iterations, sol.solve_time, z), mult
 
 
 def solve_ball_projection_lazily(
