@@ -250,10 +250,14 @@ def _solve(
     todo = np.ones(p.n_comp, dtype=bool)
     tally = _Tally()
     keys = component_keys(p) if cache is not None else []
+    by_comp = np.argsort(p.vcomp, kind="stable")  # each component's variables, in order
+    ends = np.cumsum(np.bincount(p.vcomp, minlength=p.n_comp))
+    span = [by_comp[a:b] for a, b in zip((ends - np.diff(ends, prepend=0)).tolist(),
+                                         ends.tolist(), strict=True)]
     for k, key in enumerate(keys):
         hit = cache.get(key)
         if hit is not None:
-            x[p.vcomp == k], status[k] = hit
+            x[span[k]], status[k] = hit
             todo[k] = False
             tally.cached += 1
     if todo.any():
@@ -262,9 +266,9 @@ def _solve(
             if len(cache) > _CACHE_MAX:
                 cache.clear()
             for k in np.flatnonzero(todo):
-                cache[keys[k]] = (x[p.vcomp == k].copy(), status[k])
+                cache[keys[k]] = (x[span[k]].copy(), status[k])
     xhat[p.vcell] = x
-    for st in status:
+    for st in set(status):
         worst = max(worst, st, key=_RANK.__getitem__)
     v = p.bp.cone_vectors(x)
     nv = np.sqrt(np.bincount(p.bp.cone, weights=v * v, minlength=p.cgid.size))

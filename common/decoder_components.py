@@ -205,5 +205,7 @@ def _rank(comp: np.ndarray, n_comp: int) -> np.ndarray:
 def _split(comp: np.ndarray, n_comp: int, *arrays: np.ndarray) -> list[bytes]:
     order = np.argsort(comp, kind="stable")
     stacked = np.stack([np.asarray(a, dtype=np.float64)[order] for a in arrays], axis=1)
-    cuts = np.cumsum(np.bincount(comp, minlength=n_comp))[:-1]
-    return [chunk.tobytes() for chunk in np.split(stacked, cuts)]
+    width = np.bincount(comp, minlength=n_comp) * (8 * len(arrays))
+    ends = np.cumsum(width)
+    raw = stacked.tobytes()  # row-major: each component's rows are one run of bytes
+    return [raw[a:b] for a, b in zip((ends - width).tolist(), ends.tolist(), strict=True)]

@@ -207,8 +207,10 @@ def drop_duplicates(tab: Table) -> Table:
     live = np.flatnonzero((cnt > 0) & ((tab.mean_tol > 0) | (tab.var_tol > 0)))
     if live.size < 2:
         return tab
-    cf = tab.cells.astype(np.float64)
-    sums = [np.bincount(tab.gid, weights=w, minlength=G) for w in (cf, cf * cf, np.sqrt(cf + 1))]
+    order = np.lexsort((tab.cells, tab.gid))  # members sorted: the same sums for any order
+    sorted_cells, sgid = tab.cells[order], tab.gid[order]
+    cf = sorted_cells.astype(np.float64)
+    sums = [np.bincount(sgid, weights=w, minlength=G) for w in (cf, cf * cf, np.sqrt(cf + 1))]
     key = np.stack(
         [cnt, *sums, tab.mean, np.nan_to_num(tab.var, nan=-1.0), tab.mean_tol, tab.var_tol],
         axis=1,
@@ -217,13 +219,16 @@ def drop_duplicates(tab: Table) -> Table:
     if first.size == live.size:
         return tab
     rep = live[first[klass.ravel()]]
-    sorted_cells = tab.cells[np.lexsort((tab.cells, tab.gid))]
     start = np.cumsum(cnt) - cnt
     copy = live != rep
-    dup = [g for g, r in zip(live[copy].tolist(), rep[copy].tolist(), strict=True)
-           if np.array_equal(sorted_cells[start[g]:start[g] + cnt[g]],
-                             sorted_cells[start[r]:start[r] + cnt[r]])]
-    if not dup:
+    g, r = live[copy], rep[copy]  # candidate copy and its first copy: same count (in key)
+    n = cnt[g]
+    within = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+    differ = sorted_cells[np.repeat(start[g], n) + within] != sorted_cells[
+        np.repeat(start[r], n) + within]
+    pair = np.repeat(np.arange(g.size), n)
+    dup = g[np.bincount(pair, weights=differ, minlength=g.size) == 0]  # the same members
+    if not dup.size:
         return tab
     drop = np.zeros(G, dtype=bool)
     drop[dup] = True

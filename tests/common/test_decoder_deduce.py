@@ -37,6 +37,34 @@ def test_only_exact_duplicates_are_emptied() -> None:
     assert drop_duplicates(table([a, c])).cells.size == table([a, c]).cells.size
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_duplicates_match_a_slow_pairwise_reference(seed: int) -> None:
+    """Many abstractions drawn from a few member sets (shuffled) and a few values, so that
+    copies, permuted copies and near-copies abound: the rows emptied are exactly those
+    whose (member set, o, V, tolerances) an earlier row already had."""
+    rng = np.random.default_rng(seed)
+    cells = rng.permutation(30)
+    sets = [cells[4 * i: 4 * i + int(rng.integers(1, 5))] for i in range(6)]  # disjoint
+    abstractions = []
+    for _ in range(40):
+        a, b = rng.choice(len(sets), size=2, replace=False)
+        means = rng.choice([0.2, 0.4], size=2)
+        variances = rng.choice([0.0, 0.01], size=2)
+        abstractions.append(two_groups(rng.permutation(sets[a]), rng.permutation(sets[b]),
+                                       means, variances))
+    tab = table(abstractions)
+    out = drop_duplicates(tab)
+    seen, expect = set(), []
+    for g in range(tab.n_groups):
+        key = (tuple(sorted(tab.cells[tab.gid == g].tolist())), tab.mean[g], tab.var[g],
+               tab.mean_tol[g], tab.var_tol[g])
+        expect.append(key in seen)
+        seen.add(key)
+    emptied = np.bincount(out.gid, minlength=tab.n_groups) == 0
+    np.testing.assert_array_equal(emptied, expect)
+    assert 0 < sum(expect) < tab.n_groups
+
+
 def test_duplicates_need_equal_tolerances_and_exact_rows_stay() -> None:
     a = two_groups([0, 1], [2, 3], [0.4, 0.6], [0.01, 0.02])
     same = two_groups([0, 1], [2, 3], [0.4, 0.6], [0.01, 0.02])
