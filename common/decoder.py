@@ -33,8 +33,9 @@ the structure:
    certified the same way;
 5. what remains (components with quantised means, and uncertified ones) goes to Clarabel
    through :func:`common.solver.solve_ball_projection_lazily`: cones are added as the
-   answer violates them, so only the binding ones reach the solver, and interchangeable
-   cells (:func:`common.solver.symmetry_classes`) share one unknown. Tolerances
+   answer violates them, so only the binding ones reach the solver, and in components
+   with quantised means interchangeable cells (:func:`common.solver.symmetry_classes`)
+   share one unknown. Tolerances
    ``CLARABEL_SETTINGS`` (1e-10, see there).
 
 Infeasible input gives ``DecodeStatus.INFEASIBLE`` with messages naming the

@@ -294,8 +294,14 @@ def solve_ball_projection_lazily(
 ) -> tuple[ConicSolution, Multipliers]:
     """Clarabel with cone generation: solve with the cones ``keep`` only, add the cones the
     answer violates by more than ``tol``, repeat. The answer of the last round meets every
-    cone, so it solves the whole problem (the dropped cones get zero multipliers)."""
+    cone, so it solves the whole problem (the dropped cones get zero multipliers).
+
+    Interchangeable variables are merged (:func:`solve_ball_projection`) when some row is
+    a slab (quantised data). With equalities only there is no strictly feasible point,
+    and merging moved Clarabel's answer by up to 2e-6 (measured), so those are solved
+    as they are."""
     keep = np.asarray(keep, dtype=bool).copy()
+    merge = bool(np.any(p.l < p.u))
     for _ in range(max_rounds):
         ek = keep[p.cone]
         sub = BallProjection(
@@ -313,7 +319,7 @@ def solve_ball_projection_lazily(
             p.implied_lo,
             p.implied_hi,
         )
-        sol, m = solve_ball_projection(sub, settings)
+        sol, m = solve_ball_projection(sub, settings, merge=merge)
         lam = np.zeros(p.cone.size)
         lam[ek] = m.lam
         v = p.cone_vectors(np.nan_to_num(sol.x, nan=0.5))
