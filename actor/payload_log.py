@@ -18,7 +18,9 @@ A record body is a msgpack list, its first item the kind:
 * ``["end", t, [row, col], {name: count}]``: round ``t`` closed, the Actor moved to
   ``(row, col)``; fsync'd. The map (optional on reading) holds the counts of what the
   Actor did *not* accept so far (``malformed``, ``stale``, ``duplicate``, ``forged``,
-  ``unknown_sender``, ``receive_errors``), so that a restarted Actor carries them on.
+  ``unknown_sender``, ``receive_errors``) and the uplink's totals over every message
+  (``uplink_messages``, ``uplink_payload_bytes``, ``uplink_framing_bytes``,
+  ``received_bits/<sensor>``), so that a restarted Actor carries them on.
 
 A torn or garbled tail (short length, short body, CRC mismatch, undecodable body) is
 detected on reading: everything from the first bad record on is skipped (counted in
@@ -63,7 +65,7 @@ class LogRecord:
     key: str = ""
     payload: bytes = b""
     position: tuple[int, int] | None = None
-    counts: dict[str, int] | None = None  # "end" only: rejection counters so far
+    counts: dict[str, int] | None = None  # "end" only: rejection counters, wire totals
 
 
 @dataclass(frozen=True)

@@ -163,20 +163,39 @@ class ActorRuntime:
         return sid, verdict
 
     def rejection_counts(self) -> dict[str, int]:
-        """What was not accepted so far, by name (kept in the payload log's end records)."""
+        """What was not accepted so far, by name, and the uplink's wire totals (every
+        message, accepted or not: ``uplink_*`` and ``received_bits/<sensor>``); kept in
+        the payload log's end records, so a restarted Actor loses none of them."""
+        up = self.up
         counts = {v.value: self.logic.stats.verdicts[v] for v in Verdict
                   if v is not Verdict.ACCEPTED}
-        counts["unknown_sender"] = self.up.unknown_sender
-        counts["receive_errors"] = self.up.receive_errors
+        counts["unknown_sender"] = up.unknown_sender
+        counts["receive_errors"] = up.receive_errors
+        counts["uplink_messages"] = up.messages
+        counts["uplink_payload_bytes"] = up.payload_bytes
+        counts["uplink_framing_bytes"] = up.framing_bytes
+        for sid in self.ids:
+            counts[f"received_bits/{sid}"] = int(up.received_bits[sid])
         return counts
 
     def restore_rejection_counts(self, counts: dict[str, int]) -> None:
-        """Carry on the counters a crashed Actor logged (inverse of :meth:`rejection_counts`)."""
+        """Carry on the counters a crashed Actor logged (inverse of :meth:`rejection_counts`;
+        called once the logged rounds are replayed, so the wire totals replace what the
+        replay counted, which was only the accepted share). Names an older log lacks keep
+        the replayed values."""
+        up = self.up
         for v in Verdict:
             if v is not Verdict.ACCEPTED and v.value in counts:
                 self.logic.stats.verdicts[v] = counts[v.value]
-        self.up.unknown_sender = counts.get("unknown_sender", self.up.unknown_sender)
-        self.up.receive_errors = counts.get("receive_errors", self.up.receive_errors)
+        up.unknown_sender = counts.get("unknown_sender", up.unknown_sender)
+        up.receive_errors = counts.get("receive_errors", up.receive_errors)
+        up.messages = counts.get("uplink_messages", up.messages)
+        up.payload_bytes = counts.get("uplink_payload_bytes", up.payload_bytes)
+        up.framing_bytes = counts.get("uplink_framing_bytes", up.framing_bytes)
+        for sid in self.ids:
+            key = f"received_bits/{sid}"
+            if key in counts:
+                up.received_bits[sid] = counts[key]
 
     def _count(self, msg: Message) -> int | None:
         """Count one uplink message's bytes; the configured Sensor it came from, if any."""

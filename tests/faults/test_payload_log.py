@@ -272,6 +272,15 @@ def test_a_restarted_actor_carries_on_the_rejection_counts(tmp_path) -> None:
     assert again.summary["verdicts"]["malformed"] == logged["malformed"]
     assert again.summary["verdicts"]["forged"] == logged["forged"]
     assert again.summary["runtime"]["unknown_sender"] == logged["unknown_sender"]
+    # the wire totals too: every message, not only the accepted ones the replay re-counts
+    # (nothing new arrives after the replay: the hub is empty)
+    accepted = sum(len(r.payloads) for r in rounds[:4])
+    assert logged["uplink_messages"] > accepted
+    assert again.summary["wire"]["uplink_messages"] == logged["uplink_messages"]
+    assert again.summary["wire"]["uplink_payload_bytes"] == logged["uplink_payload_bytes"]
+    for sid in m.sensor_ids:
+        assert again.summary["links"][str(sid)]["received_bits"] == logged[f"received_bits/{sid}"]
+    assert logged["received_bits/1"] > again.summary["links"]["1"]["accepted_bits"]
 
 
 def _offset_after(path: Path, index: int) -> int:
