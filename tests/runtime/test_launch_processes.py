@@ -44,8 +44,12 @@ def test_killed_sensor_is_dropped_restarted_one_rejoins_garbage_is_counted(tmp_p
     from common.zenoh_bus import ZenohBus
     from common.zenoh_config import ZenohSettings, make_config
 
+    # a 400 bit/s uplink paces the rounds (~0.3 s once the bucket is spent), so the kill
+    # and the restart land while the Sensors still explore (unpaced, all 61 rounds can be
+    # over before the garbage below is even flushed)
     args = mission_file(tmp_path, "[mission]\nsensors = 2\nseed = 1\nround_deadline_s = 30\n"
-                                  "[params]\nT = 60\n")
+                                  "[params]\nT = 60\n"
+                                  "[link]\nrate_bps = 400\nburst_bits = 1024\nmax_delay_s = 5\n")
     with cleanup() as procs:
         actor, port = start_actor(procs, tmp_path, args)
         s1 = start_sensor_proc(procs, tmp_path, args, 1, port)
@@ -61,6 +65,7 @@ def test_killed_sensor_is_dropped_restarted_one_rejoins_garbage_is_counted(tmp_p
         finally:
             rogue.close()
         killed_at = actor.latest_round()
+        assert killed_at < 50, "the kill must land while the Sensors explore (T = 60)"
         t_kill = time.monotonic()  # CLOCK_MONOTONIC: the same clock as the Actor's "at"
         os.killpg(s2.p.pid, signal.SIGKILL)  # no goodbye: the token vanishes with the link
         s2.wait(10)
