@@ -112,7 +112,7 @@ def replay_rounds(rt: ActorRuntime, rounds_log: list[LoggedRound], records: list
             raise ReplayError(f"payload log: round {lr.t} replays to {logic.position}, "
                               f"the log says {lr.position}")
     if closed and closed[-1].counts is not None:
-        rt.restore_rejection_counts(closed[-1].counts)
+        rt.restore_logged_counts(closed[-1].counts)
     open_round = rounds_log[-1] if rounds_log and rounds_log[-1].position is None else None
     rt.recovery = {
         "replayed_rounds": len(closed),

@@ -162,7 +162,7 @@ class ActorRuntime:
             per[sid] = per.get(sid, 0) + 8 * len(msg.payload)
         return sid, verdict
 
-    def rejection_counts(self) -> dict[str, int]:
+    def logged_counts(self) -> dict[str, int]:
         """What was not accepted so far, by name, and the uplink's wire totals (every
         message, accepted or not: ``uplink_*`` and ``received_bits/<sensor>``); kept in
         the payload log's end records, so a restarted Actor loses none of them."""
@@ -178,8 +178,8 @@ class ActorRuntime:
             counts[f"received_bits/{sid}"] = int(up.received_bits[sid])
         return counts
 
-    def restore_rejection_counts(self, counts: dict[str, int]) -> None:
-        """Carry on the counters a crashed Actor logged (inverse of :meth:`rejection_counts`;
+    def restore_logged_counts(self, counts: dict[str, int]) -> None:
+        """Carry on the counters a crashed Actor logged (inverse of :meth:`logged_counts`;
         called once the logged rounds are replayed, so the wire totals replace what the
         replay counted, which was only the accepted share). Names an older log lacks keep
         the replayed values."""
@@ -278,7 +278,7 @@ class ActorRuntime:
                 self.payload_log.begin_round(t, [], sync=False)
             logic.observe(*self.world.actor_observation(logic.advance()))
             if self.payload_log is not None:
-                self.payload_log.end_round(t, logic.position, self.rejection_counts())
+                self.payload_log.end_round(t, logic.position, self.logged_counts())
             self._report(t, active)
             t += 1
         if self.ids:

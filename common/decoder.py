@@ -215,6 +215,14 @@ class _Warm:
     infeasible: bool
 
 
+def _spans(p: Problem) -> list[np.ndarray]:
+    """The variables of each component, in order (what the cache stores per component)."""
+    by_comp = np.argsort(p.vcomp, kind="stable")
+    count = np.bincount(p.vcomp, minlength=p.n_comp)
+    ends = np.cumsum(count)
+    return [by_comp[a:b] for a, b in zip((ends - count).tolist(), ends.tolist(), strict=True)]
+
+
 def _solve(
     tab: Table, exact: np.ndarray, cache: dict[bytes, tuple] | None, warm: _Warm | None = None
 ) -> tuple[DecodeResult, _Warm]:
@@ -251,10 +259,7 @@ def _solve(
     todo = np.ones(p.n_comp, dtype=bool)
     tally = _Tally()
     keys = component_keys(p) if cache is not None else []
-    by_comp = np.argsort(p.vcomp, kind="stable")  # each component's variables, in order
-    ends = np.cumsum(np.bincount(p.vcomp, minlength=p.n_comp))
-    span = [by_comp[a:b] for a, b in zip((ends - np.diff(ends, prepend=0)).tolist(),
-                                         ends.tolist(), strict=True)]
+    span = _spans(p) if cache is not None else []
     for k, key in enumerate(keys):
         hit = cache.get(key)
         if hit is not None:
