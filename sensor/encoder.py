@@ -35,6 +35,7 @@ payload) is the exhaustive search's; ``prune=False`` scores every candidate
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -64,6 +65,17 @@ class EncoderChoice:
     scores: dict[int, float]
     pruned: tuple[int, ...] = ()
     bounds: dict[int, float] | None = None
+
+
+class _Candidate(NamedTuple):
+    """One template's candidate in :meth:`Encoder.choose`, with its pruning bound."""
+
+    bound: float
+    rank: int  # position of theta in the codebook order (ties)
+    theta: int
+    message: SensorMessage
+    abstraction: Abstraction
+    H: float
 
 
 class Encoder:
@@ -122,9 +134,10 @@ class Encoder:
         seen = ~np.isnan(self.observed)
         p = self.params
         rank = {theta: i for i, theta in enumerate(self.thetas)}  # ties: the first theta
-        base = self._base_terms(w, seen)
+        base = np.zeros_like(w)
+        base[seen] = self._d_terms(w, seen, self.decoder.decode().xhat)  # the set's own D
         outside: dict[bytes, np.ndarray] = {}  # cells -> mask off changed_cells (same for most)
-        cands = []
+        cands: list[_Candidate] = []
         for theta in self.thetas:
             msg, ab = self.candidate(theta, center, window_values, t)
             H = float(np.sum((w * self.decoder.uncertainty_bound_with(ab)) ** 2))
@@ -133,44 +146,41 @@ class Encoder:
                 outside[key] = np.ones(w.size, dtype=bool)
                 outside[key][self.decoder.changed_cells(ab)] = False
             bound = p.beta * float(np.sum(base[outside[key]])) + (1.0 - p.beta) * H + p.lam(ab.k)
-            cands.append((bound, rank[theta], theta, msg, ab, H))
+            cands.append(_Candidate(bound, rank[theta], theta, msg, ab, H))
         # best bound first, with or without pruning: the decodes a pruned search makes are
         # then a prefix of the exhaustive one's, so even the rounding of J is the same
-        cands.sort(key=lambda c: c[:2])
-        best: tuple[float, int, SensorMessage, Abstraction] | None = None
+        cands.sort(key=lambda c: (c.bound, c.rank))
+        best: tuple[float, _Candidate] | None = None
         scores: dict[int, float] = {}
         pruned: list[int] = []
-        for bound, _, theta, msg, ab, H in cands:
+        for c in cands:
             if self.prune and best is not None and (
-                bound > best[0] + PRUNE_RTOL * max(1.0, abs(best[0]))
+                c.bound > best[0] + PRUNE_RTOL * max(1.0, abs(best[0]))
             ):
-                pruned.append(theta)  # and so is every later one (bounds only grow)
+                pruned.append(c.theta)  # and so is every later one (bounds only grow)
                 continue
-            xhat = self.decoder.decode_with(ab).xhat
-            D = float(np.sum((w[seen] * (self.observed[seen] - xhat[seen])) ** 2))
-            score = p.beta * D + (1.0 - p.beta) * H + p.lam(ab.k)  # J_t(theta)
-            scores[theta] = score
-            if best is None or (score, rank[theta]) < (best[0], rank[best[1]]):
-                best = (score, theta, msg, ab)
+            xhat = self.decoder.decode_with(c.abstraction).xhat
+            D = float(np.sum(self._d_terms(w, seen, xhat)))
+            score = p.beta * D + (1.0 - p.beta) * c.H + p.lam(c.abstraction.k)  # J_t(theta)
+            scores[c.theta] = score
+            if best is None or (score, c.rank) < (best[0], best[1].rank):
+                best = (score, c)
         assert best is not None
-        _, theta, msg, ab = best
+        chosen = best[1]
         return EncoderChoice(
-            theta=theta,
-            message=msg,
-            abstraction=ab,
-            payload=encode_message(msg, self.codebook, self.fmt),
-            body_bits=self.fmt.body_bits(ab.k),
+            theta=chosen.theta,
+            message=chosen.message,
+            abstraction=chosen.abstraction,
+            payload=encode_message(chosen.message, self.codebook, self.fmt),
+            body_bits=self.fmt.body_bits(chosen.abstraction.k),
             scores=scores,
             pruned=tuple(sorted(pruned)),
-            bounds={c[2]: c[0] for c in cands},
+            bounds={c.theta: c.bound for c in cands},
         )
 
-    def _base_terms(self, w: np.ndarray, seen: np.ndarray) -> np.ndarray:
-        """Per-cell D terms of the set's own decode (no candidate), shape (N,)."""
-        xhat = self.decoder.decode().xhat
-        d = np.zeros_like(w)
-        d[seen] = (w[seen] * (self.observed[seen] - xhat[seen])) ** 2
-        return d
+    def _d_terms(self, w: np.ndarray, seen: np.ndarray, xhat: np.ndarray) -> np.ndarray:
+        """The per-cell terms of D over the observed cells ``seen`` (the module text)."""
+        return (w[seen] * (self.observed[seen] - xhat[seen])) ** 2
 
     def commit(self, abstraction: Abstraction) -> None:
         """Add the sent abstraction to C_t^s (what the Actor now also has from this Sensor)."""
