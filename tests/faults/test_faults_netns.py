@@ -26,7 +26,7 @@ from pathlib import Path
 import netns_helpers
 import pytest
 from netns_helpers import ROOT
-from runtime.launch_helpers import Proc, mission_file, round_of
+from runtime.launch_helpers import PACED_LINK, Proc, mission_file, round_of
 
 from deploy.netns import EmulatedNetwork, LinkSpec
 
@@ -117,12 +117,10 @@ def test_ten_percent_loss_on_every_sensor_link_mission_completes_nothing_malform
 
 @pytest.mark.timeout(60)
 def test_a_partitioned_sensor_rejoins_after_the_heal_and_contributes(netns_ok, tmp_path) -> None:
-    # the default 64 x 64 map, on a slow link: 400 bit/s paces the rounds to ~0.3 s once the
-    # bucket is spent, so the mission (~180 steps) outlasts the partition however fast the
-    # encoder; stopped once the point is made
+    # the default 64 x 64 map on a paced link, so the mission (~180 steps) outlasts the
+    # partition however fast the encoder; stopped once the point is made
     args = mission_file(tmp_path, "[mission]\nsensors = 2\nseed = 0\nround_deadline_s = 10\n"
-                                  "actor_lost_s = 60\n[params]\nT = 200\n"
-                                  "[link]\nrate_bps = 400\nburst_bits = 1024\nmax_delay_s = 5\n")
+                                  "actor_lost_s = 60\n[params]\nT = 200\n" + PACED_LINK)
     with network({}) as (net, procs):
         actor, ss = start_mission(net, tmp_path, args, 2)
         procs += [actor, *ss]

@@ -104,6 +104,12 @@ def start_sensor_proc(procs, tmp_path: Path, mission_args: list[str], sid: int, 
     return s
 
 
+#: A ``[link]`` table that paces the rounds: 400 bit/s (~0.3 s a round once the 1024-bit
+#: bucket is spent, payloads ~120 bits), delays up to 5 s accepted, so nothing is dropped.
+#: For tests that act while the Sensors still explore, however fast the node logic is.
+PACED_LINK = "[link]\nrate_bps = 400\nburst_bits = 1024\nmax_delay_s = 5\n"
+
+
 def round_of(line: str) -> int:
     return int(line.split()[1]) if line.startswith("ROUND") else -1
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 from runtime.launch_helpers import (
+    PACED_LINK,
     ROOT,
     Proc,
     alive,
@@ -44,12 +45,10 @@ def test_killed_sensor_is_dropped_restarted_one_rejoins_garbage_is_counted(tmp_p
     from common.zenoh_bus import ZenohBus
     from common.zenoh_config import ZenohSettings, make_config
 
-    # a 400 bit/s uplink paces the rounds (~0.3 s once the bucket is spent), so the kill
-    # and the restart land while the Sensors still explore (unpaced, all 61 rounds can be
-    # over before the garbage below is even flushed)
+    # paced, so the kill and the restart land while the Sensors still explore (unpaced, all
+    # 61 rounds can be over before the garbage below is even flushed)
     args = mission_file(tmp_path, "[mission]\nsensors = 2\nseed = 1\nround_deadline_s = 30\n"
-                                  "[params]\nT = 60\n"
-                                  "[link]\nrate_bps = 400\nburst_bits = 1024\nmax_delay_s = 5\n")
+                                  "[params]\nT = 60\n" + PACED_LINK)
     with cleanup() as procs:
         actor, port = start_actor(procs, tmp_path, args)
         s1 = start_sensor_proc(procs, tmp_path, args, 1, port)
