@@ -18,7 +18,8 @@ import numpy as np
 
 from common.grid import Cell
 
-SENSOR_COLOURS = ("#d62728", "#ff7f0e", "#8c1c13", "#e377c2", "#bcbd22")
+# distinct from each other and from the Actor's blue and green
+SENSOR_COLOURS = ("#d62728", "#ff7f0e", "#9467bd", "#e377c2", "#8c564b", "#17becf")
 
 
 def _xy(cells: Sequence[Cell]) -> tuple[np.ndarray, np.ndarray]:
@@ -33,7 +34,7 @@ def snapshot(values: np.ndarray, result, t: int, path: Path, *, title: str = "")
         raise ValueError("snapshot needs an episode run with record=True")
     t = min(t, rounds[-1].t)
     rec = next(r for r in rounds if r.t == t)
-    fig, ax = plt.subplots(figsize=(5.2, 5.2), dpi=120)
+    fig, ax = plt.subplots(figsize=(6.9, 5.2), dpi=120)
     ax.imshow(values, cmap="Greys", vmin=0, vmax=1, origin="upper")
     x, y = _xy(result.actor_path[: t + 1])
     ax.plot(x, y, "-", color="#1f77b4", lw=2.2, label="Actor path so far")
@@ -51,7 +52,8 @@ def snapshot(values: np.ndarray, result, t: int, path: Path, *, title: str = "")
     ax.set_title(title or f"t = {t}")
     ax.set_xlabel("column")
     ax.set_ylabel("row")
-    ax.legend(loc="lower left", fontsize=7, framealpha=0.85)
+    # outside the axes, on the right: inside, it hid part of the map and of the paths
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8)
     return _save(fig, path)
 
 
