@@ -19,6 +19,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
+from typing import NamedTuple
 
 import clarabel
 import numpy as np
@@ -114,9 +115,9 @@ def solve_conic(
     opts = _settings(settings)
     try:
         solver = clarabel.DefaultSolver(
-            sp.triu(P, format="csc"),
+            _upper_csc(P),
             np.asarray(q, dtype=np.float64),
-            sp.csc_matrix(A),
+            A if sp.issparse(A) and A.format == "csc" else sp.csc_matrix(A),
             np.asarray(b, dtype=np.float64),
             cones,
             opts,
@@ -136,6 +137,26 @@ def solve_conic(
     )
 
 
+def _upper_csc(P: sp.spmatrix) -> sp.csc_matrix:
+    """The upper triangle of ``P`` in CSC form (``P`` itself when it is one already)."""
+    if sp.issparse(P) and P.format == "csc" and P.has_sorted_indices:
+        col = np.repeat(np.arange(P.shape[1]), np.diff(P.indptr))
+        if np.all(P.indices <= col):
+            return P
+    return sp.triu(P, format="csc")
+
+
+def _csc(
+    rows: np.ndarray, cols: np.ndarray, data: np.ndarray, shape: tuple[int, int]
+) -> sp.csc_matrix:
+    """CSC from distinct ``(row, col)`` entries, rows sorted within each column (the form
+    scipy's COO conversion gives), without the COO detour."""
+    order = np.lexsort((rows, cols))
+    indptr = np.zeros(shape[1] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(cols, minlength=shape[1]), out=indptr[1:])
+    return sp.csc_matrix((data[order], rows[order], indptr), shape=shape)
+
+
 def _settings(overrides: dict[str, object] | None) -> clarabel.DefaultSettings:
     opts = clarabel.DefaultSettings()
     opts.verbose = False
@@ -150,6 +171,14 @@ def _settings(overrides: dict[str, object] | None) -> clarabel.DefaultSettings:
 
 
 # -- the decoder's projection problem through Clarabel --------------------------------
+
+
+class _Entries(NamedTuple):
+    """Distinct sparse entries (row, col, data)."""
+
+    row: np.ndarray
+    col: np.ndarray
+    data: np.ndarray
 
 
 def symmetry_classes(p: BallProjection) -> tuple[np.ndarray, np.ndarray]:
@@ -203,8 +232,13 @@ def solve_ball_projection(
     centred = np.isnan(p.centre)
     nq = int(centred.sum())
     mcol = K + np.cumsum(centred) - 1
-    G = (sp.csr_matrix(p.G) @ sp.csr_matrix((np.ones(n), (np.arange(n), cls)),
-                                            shape=(n, K))).tocoo()
+    # G's columns summed per class, in G's stored order (as a sparse product would)
+    Gr = p.G.tocsr()
+    g_row = np.repeat(np.arange(Gr.shape[0]), np.diff(Gr.indptr))
+    keys, at = np.unique(g_row * K + cls[Gr.indices], return_inverse=True)
+    g_data = np.bincount(at.ravel(), weights=Gr.data, minlength=keys.size)
+    nz = g_data != 0
+    G = _Entries(keys[nz] // K, keys[nz] % K, g_data[nz])
     eq = p.l == p.u
     ine = np.flatnonzero(~eq)
     n_eq = int(eq.sum())
@@ -257,10 +291,9 @@ def solve_ball_projection(
     cols += [evar[free], mcol[cone[cc]]]
     data += [-wt[free], wt[cc]]
     b = np.concatenate([b_lin, b_soc])
-    A = sp.csc_matrix(
-        (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))), shape=(b.size, K + nq)
-    )
-    P = sp.diags(np.r_[w.astype(float), np.zeros(nq)], format="csc")
+    A = _csc(np.concatenate(rows), np.concatenate(cols), np.concatenate(data), (b.size, K + nq))
+    P = sp.csc_matrix((w.astype(float), np.arange(K), np.r_[np.arange(K + 1), np.full(nq, K)]),
+                      shape=(K + nq, K + nq))  # diag(w, 0): no entries for the centres
     sol = solve_conic(
         P,
         np.r_[-w * p.c[rep], np.zeros(nq)],

@@ -106,3 +106,24 @@ def test_certificate_at_the_centre_of_a_ball_ignores_rounding_noise() -> None:
     assert 0 < np.linalg.norm(v) < 1e-15
     m = Multipliers(np.array([-0.4, 0.0]), np.zeros(4), v.copy())
     assert max(float(r.max()) for r in kkt_residuals(p, x, m)) < 1e-14
+
+
+def test_direct_csc_is_scipys_canonical_form_and_triu_is_kept_when_needed():
+    """The adapter's CSC builder gives exactly what scipy's COO conversion gives (same
+    indptr, sorted indices, data), and the upper-triangle shortcut only passes matrices
+    that are already upper triangular."""
+    from common.solver import _csc, _upper_csc
+
+    rng = np.random.default_rng(7)
+    flat = rng.choice(40 * 30, size=300, replace=False)
+    rows, cols = flat // 30, flat % 30
+    data = rng.normal(size=300)
+    ours = _csc(rows, cols, data, (40, 30))
+    ref = sp.csc_matrix((data, (rows, cols)), shape=(40, 30))
+    assert np.array_equal(ours.indptr, ref.indptr)
+    assert np.array_equal(ours.indices, ref.indices)
+    assert np.array_equal(ours.data, ref.data)
+    full = sp.csc_matrix(np.array([[2.0, 1.0], [1.0, 3.0]]))
+    assert _upper_csc(full).toarray().tolist() == [[2.0, 1.0], [0.0, 3.0]]
+    upper = sp.csc_matrix(np.array([[2.0, 1.0], [0.0, 3.0]]))
+    assert _upper_csc(upper) is upper
