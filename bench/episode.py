@@ -11,12 +11,20 @@ whole reproduction (100 episodes of each Table 1 column and each Table 2
 column, AS and FI run in both square directions) divides the summed episode
 times by the number of workers (2 by default; the pool has no other
 overhead worth counting at this scale).
+
+``--profile`` (on by default) runs the first Scenario-1 episode once more under
+cProfile and reports where its time goes, as shares of the profiled episode: the
+encoder (with its decodes), the Actor's decode, its planner, the Sensor action
+selection, and Clarabel (every decode's solver calls, inside the first two).
+cProfile slows Python code more than the solver, so the shares are indicative.
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import json
+import pstats
 import statistics
 import sys
 import time
@@ -34,6 +42,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=2, help="workers assumed by the projection")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--no-profile", dest="profile", action="store_false",
+                   help="skip the profiled episode (where the time goes)")
+
+#: (label, file suffix, function name) of the parts ``--profile`` reports
+PARTS = (
+    ("encoder", "sensor/encoder.py", "choose"),
+    ("actor_decode", "actor/node.py", "estimate"),
+    ("planner", "actor/planner.py", "plan_path"),
+    ("action_selection", "common/action_selector.py", "sensor_action_selector"),
+    ("clarabel", "common/solver.py", "solve_conic"),
+)
 
 
 def _timed(grid, params, variant, direction, starts):
@@ -42,6 +61,21 @@ def _timed(grid, params, variant, direction, starts):
     r = run_episode(grid, params.replace(ell=variant.ell),
                     method(variant.method, direction=direction or "cw"), starts)
     return time.perf_counter() - t0, r.summary()
+
+
+def profile_shares(grid, params, variant, starts) -> dict[str, float]:
+    """Share of one profiled episode's time spent in each of :data:`PARTS`."""
+    prof = cProfile.Profile()
+    prof.enable()
+    _timed(grid, params, variant, "", starts)
+    prof.disable()
+    stats = pstats.Stats(prof).stats  # (file, line, name) -> (cc, nc, tt, ct, callers)
+    total = max(ct for (_, _, name), (_, _, _, ct, _) in stats.items() if name == "run_episode")
+    shares = {}
+    for label, suffix, func in PARTS:
+        shares[label] = sum(ct for (file, _, name), (_, _, _, ct, _) in stats.items()
+                            if name == func and file.replace("\\", "/").endswith(suffix)) / total
+    return shares
 
 
 def run(args: argparse.Namespace) -> int:
@@ -70,6 +104,10 @@ def run(args: argparse.Namespace) -> int:
             per_variant[f"{scenario.name}/{v.label}"] = total
             print(f"{scenario.name} {v.label}: {total:.2f} s", file=sys.stderr)
     projected = args.sims * sum(per_variant.values()) / max(1, args.workers)
+    shares = None
+    if args.profile:
+        shares = profile_shares(grid, params, l10,
+                                episode_starts(args.seed, 0, s1.n_sensors, grid, params))
     out = {
         "episode_s_median": statistics.median(times),
         "episode_s_all": times,
@@ -79,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
         "projected_full_reproduction_s": projected,
         "sims": args.sims,
         "workers": args.workers,
+        "profile_shares": shares,
     }
     if args.json:
         print(json.dumps(out))
@@ -88,4 +127,8 @@ def run(args: argparse.Namespace) -> int:
               f"{out['episode_s_median_no_prune']:.2f} s ({out['prune_speedup']:.2f}x)")
         print(f"projected Table 1 + Table 2 ({args.sims} episodes per column, "
               f"{args.workers} workers): {projected / 60:.1f} min")
+        if shares:
+            print("where a profiled l = 10 episode spends its time: " + ", ".join(
+                f"{k.replace('_', ' ')} {100 * v:.0f} %" for k, v in shares.items())
+                + " (Clarabel is inside the encoder and the Actor decode)")
     return 0

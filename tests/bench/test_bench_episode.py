@@ -1,0 +1,23 @@
+"""``tde bench episode --profile``: the parts it reports are the ones the episode runs."""
+
+from __future__ import annotations
+
+from bench.episode import PARTS, profile_shares
+from common.maps import default_map
+from common.params import Params
+from sim.experiments import SCENARIOS, episode_starts
+
+
+def test_profile_shares_are_disjoint_parts_of_the_episode_with_clarabel_inside_the_decodes():
+    grid, params = default_map(), Params().replace(T=4)
+    s1 = SCENARIOS["scenario1"]
+    l10 = next(v for v in s1.variants if v.label == "l = 10")
+    shares = profile_shares(grid, params, l10, episode_starts(0, 0, s1.n_sensors, grid, params))
+    assert set(shares) == {label for label, _, _ in PARTS}
+    assert all(0.0 <= v <= 1.0 for v in shares.values())
+    # every part was found (a renamed function would give 0 and the report would lie)
+    assert all(v > 0.0 for v in shares.values()), shares
+    outer = shares["encoder"] + shares["actor_decode"] + shares["planner"] + shares[
+        "action_selection"]
+    assert outer <= 1.0 + 1e-9
+    assert shares["clarabel"] <= shares["encoder"] + shares["actor_decode"] + 1e-9
