@@ -1,0 +1,107 @@
+"""``tde bench accuracy``: how close the decoder's Clarabel answers are to the optimum.
+
+Runs one Scenario-1 episode (3 Sensors, l = 10, quantised payloads) on the default
+map and records every component the decoder hands to Clarabel, the encoder's and the
+Actor's (`common/decoder.py`, step 5), with Clarabel's answer. For a seeded sample of
+them it polishes that answer with the active-set Newton method
+(:func:`common.projection_newton.active_set_newton`, from the constraints the answer
+holds to within 1e-7). Where the polished point is certified (its active set settled
+and every KKT residual of :func:`common.projection.kkt_residuals` is below
+``POLISH_TOL``), it is the optimum to within rounding, and its distance to Clarabel's
+answer is that answer's error. Printed: the error's median, 90th and 99th percentiles
+and maximum (map-value units) and the share certified. Clarabel's answers are only
+as good as its duality-gap tolerance: ``f(x) - f(x*) <= gap`` gives
+``||x - x*|| <= sqrt(2 gap)`` for this 1-strongly convex objective.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+import common.decoder as decoder_module
+from common.maps import default_map
+from common.params import Params
+from common.projection import ActiveSet, kkt_residuals
+from common.projection_newton import active_set_newton
+from sim.episode import run_episode
+from sim.experiments import SCENARIOS, episode_starts
+from sim.methods import method
+
+#: largest KKT residual of a polished point counted as the optimum
+POLISH_TOL = 1e-11
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--episode", type=int, default=0, help="Scenario-1 episode index")
+    p.add_argument("--sample", type=int, default=200, help="components polished (seeded sample)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def record_clarabel_components(grid, params: Params, starts) -> list[tuple]:
+    """Every ``(problem, answer)`` the decoder gave Clarabel during one l = 10 episode."""
+    seen: list[tuple] = []
+    original = decoder_module._clarabel_path
+
+    def recording(p, x0, keep):
+        x, status = original(p, x0, keep)
+        seen.append((p.bp, x.copy(), status))
+        return x, status
+
+    decoder_module._clarabel_path = recording
+    try:
+        run_episode(grid, params.replace(ell=10), method("tde"), starts)
+    finally:
+        decoder_module._clarabel_path = original
+    return seen
+
+
+def _largest(residuals) -> float:
+    return max(float(np.max(r, initial=0.0)) for r in residuals)
+
+
+def polish_errors(components: list[tuple], rng: np.random.Generator, sample: int) -> dict:
+    """The errors of Clarabel's answers on a sample of ``components`` (see the module text)."""
+    pick = rng.choice(len(components), size=min(sample, len(components)), replace=False)
+    errors = []
+    for i in sorted(pick.tolist()):
+        bp, x, _ = components[i]
+        res = active_set_newton(bp, x, ActiveSet.violated(bp, x, slack=1e-7), max_rounds=6)
+        if res.settled and _largest(kkt_residuals(bp, res.x, res.multipliers)) < POLISH_TOL:
+            errors.append(float(np.max(np.abs(x - res.x))))
+    e = np.array(errors) if errors else np.full(1, np.nan)
+    return {
+        "components": len(components),
+        "sampled": int(pick.size),
+        "certified": len(errors),
+        "error_median": float(np.median(e)),
+        "error_p90": float(np.percentile(e, 90)),
+        "error_p99": float(np.percentile(e, 99)),
+        "error_max": float(np.max(e)),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    grid, params = default_map(), Params()
+    s1 = SCENARIOS["scenario1"]
+    starts = episode_starts(args.seed, args.episode, s1.n_sensors, grid, params)
+    print(f"[bench accuracy] Scenario-1 episode {args.episode}, l = 10: recording the "
+          "components solved by Clarabel", file=sys.stderr)
+    components = record_clarabel_components(grid, params, starts)
+    print(f"[bench accuracy] polishing {min(args.sample, len(components))} of "
+          f"{len(components)}", file=sys.stderr)
+    out = polish_errors(components, np.random.default_rng(args.seed), args.sample)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"Clarabel components of one Scenario-1 episode: {out['components']}; "
+              f"{out['certified']} of {out['sampled']} sampled polished to the optimum "
+              f"(KKT residuals < {POLISH_TOL:g})")
+        print(f"error of Clarabel's answer (max over cells): median {out['error_median']:.1e}, "
+              f"p90 {out['error_p90']:.1e}, p99 {out['error_p99']:.1e}, "
+              f"max {out['error_max']:.1e}")
+    return 0
