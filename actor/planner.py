@@ -48,6 +48,7 @@ up-left, up-right, down-left, down-right. On an open map from (0, 0) to (2, 2) t
 
 from __future__ import annotations
 
+import functools
 import math
 import operator
 from collections.abc import Sequence
@@ -152,7 +153,7 @@ def plan_path(
     if not (allowed[s] and allowed[g]):
         return PlanResult(path=None, cost=math.inf, reachable=False)
     W = shape[1]
-    src, dst = _edges(shape, moves, allowed)
+    src, dst = _all_edges(shape, moves) if allow_blocked else _edges(shape, moves, allowed)
     graph = _csr(src, dst, cost.reshape(-1)[dst], cost.size)
     dist = dijkstra(graph, directed=True, indices=s[0] * W + s[1])
     gi = g[0] * W + g[1]
@@ -180,7 +181,8 @@ def _tiered(cost: np.ndarray, observed_blocked: np.ndarray, *, a: float, eps: fl
 def _edges(
     shape: tuple[int, int], moves: Sequence[Cell], allowed: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Directed edges (flat source, flat destination) between allowed cells, all moves."""
+    """Directed edges (flat source, flat destination) between allowed cells, all moves,
+    ordered by source, then destination (the order of a canonical CSR matrix)."""
     H, W = shape
     rows, cols = np.indices(shape)
     srcs, dsts = [], []
@@ -190,12 +192,27 @@ def _edges(
         ok[ok] &= allowed[r2[ok], c2[ok]]
         srcs.append((rows * W + cols)[ok])
         dsts.append((r2 * W + c2)[ok])
-    return np.concatenate(srcs), np.concatenate(dsts)
+    src, dst = np.concatenate(srcs), np.concatenate(dsts)
+    order = np.lexsort((dst, src))
+    return src[order], dst[order]
+
+
+@functools.lru_cache(maxsize=16)
+def _all_edges(shape: tuple[int, int], moves: tuple[Cell, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_edges` between all cells (read-only; the graph of every ``allow_blocked`` plan)."""
+    src, dst = _edges(shape, moves, np.ones(shape, dtype=bool))
+    src.setflags(write=False)
+    dst.setflags(write=False)
+    return src, dst
 
 
 def _csr(src: np.ndarray, dst: np.ndarray, weight: np.ndarray, n: int) -> sp.csr_matrix:
-    """Sparse adjacency; explicit zero weights stay edges (scipy's csgraph convention)."""
-    return sp.csr_matrix((weight, (src, dst)), shape=(n, n))
+    """Sparse adjacency from edges in :func:`_edges` order, built directly in canonical CSR
+    form (what the COO route gives); explicit zero weights stay edges (scipy's csgraph
+    convention)."""
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
+    return sp.csr_matrix((weight, dst, indptr), shape=(n, n))
 
 
 def _backtrack(
@@ -219,6 +236,8 @@ def _backtrack(
     tight = _is_tight(dist[src], cost[dst], dist[dst])
     tight_graph = _csr(src[tight], dst[tight], np.ones(int(tight.sum())), cost.size)
     hops = dijkstra(tight_graph, directed=True, indices=si, unweighted=True)
+    # the walk in Python floats: the same IEEE arithmetic as _is_tight, without numpy scalars
+    d, cl, hp = dist.tolist(), cost.tolist(), hops.tolist()
     path = [gi]
     v = gi
     while v != si:
@@ -228,7 +247,8 @@ def _backtrack(
             if not (0 <= pr < H and 0 <= pc < W):
                 continue
             u = pr * W + pc
-            if hops[u] == hops[v] - 1 and _is_tight(dist[u], cost[v], dist[v]):
+            if (hp[u] == hp[v] - 1 and math.isfinite(d[u])
+                    and abs(d[u] + cl[v] - d[v]) <= TIE_RTOL * (1.0 + abs(d[v]))):
                 break
         else:  # pragma: no cover - impossible: finite hops[v] means a tight predecessor exists
             raise AssertionError("planner backtracking lost the optimal path")

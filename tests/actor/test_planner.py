@@ -320,3 +320,25 @@ def test_observed_tier_is_lexicographic_on_random_maps(seed: int, connectivity: 
     ref = lexicographic_reference(x, seen, start, goal, a=0.25, eps=0.5,
                                   connectivity=connectivity)
     assert (crossed, res.cost, len(res.path)) == ref
+
+
+@pytest.mark.parametrize("connectivity", [4, 8])
+def test_graph_built_directly_equals_scipys_coo_route(connectivity):
+    """The planner's CSR graph (edges in canonical order, built without COO) has the
+    same arrays as scipy's COO conversion, with and without a mask of allowed cells."""
+    import scipy.sparse as sp
+
+    from actor.planner import _all_edges, _csr, _edges, _moves
+
+    rng = np.random.default_rng(3)
+    shape = (7, 9)
+    moves = _moves(connectivity)
+    weight_of = rng.random(shape[0] * shape[1])
+    weight_of[5] = 0.0  # an explicit zero weight stays an edge
+    for src, dst in (_all_edges(shape, moves), _edges(shape, moves, rng.random(shape) < 0.7)):
+        ours = _csr(src, dst, weight_of[dst], weight_of.size)
+        ref = sp.csr_matrix((weight_of[dst], (src, dst)), shape=ours.shape)
+        assert np.array_equal(ours.indptr, ref.indptr)
+        assert np.array_equal(ours.indices, ref.indices)
+        assert np.array_equal(ours.data, ref.data)
+        assert ours.nnz == src.size
