@@ -9,7 +9,8 @@ holds to within 1e-7). Where the polished point is certified (its active set set
 and every KKT residual of :func:`common.projection.kkt_residuals` is below
 ``POLISH_TOL``), it is the optimum to within rounding, and its distance to Clarabel's
 answer is that answer's error. Printed: the error's median, 90th and 99th percentiles
-and maximum (map-value units) and the share certified. Clarabel's answers are only
+and maximum (map-value units), the share certified, and the median time of a
+component's Clarabel solve and of its polishing, side by side. Clarabel's answers are only
 as good as its duality-gap tolerance: ``f(x) - f(x*) <= gap`` gives
 ``||x - x*|| <= sqrt(2 gap)`` for this 1-strongly convex objective.
 """
@@ -19,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
 import numpy as np
 
@@ -43,13 +45,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def record_clarabel_components(grid, params: Params, starts) -> list[tuple]:
-    """Every ``(problem, answer)`` the decoder gave Clarabel during one l = 10 episode."""
+    """Every ``(problem, answer, seconds)`` the decoder gave Clarabel in one l = 10 episode."""
     seen: list[tuple] = []
     original = decoder_module._clarabel_path
 
     def recording(p, x0, keep):
+        t0 = time.perf_counter()
         x, status = original(p, x0, keep)
-        seen.append((p.bp, x.copy(), status))
+        seen.append((p.bp, x.copy(), time.perf_counter() - t0))
         return x, status
 
     decoder_module._clarabel_path = recording
@@ -67,10 +70,13 @@ def _largest(residuals) -> float:
 def polish_errors(components: list[tuple], rng: np.random.Generator, sample: int) -> dict:
     """The errors of Clarabel's answers on a sample of ``components`` (see the module text)."""
     pick = rng.choice(len(components), size=min(sample, len(components)), replace=False)
-    errors = []
+    errors, solve_s, polish_s = [], [], []
     for i in sorted(pick.tolist()):
-        bp, x, _ = components[i]
+        bp, x, seconds = components[i]
+        t0 = time.perf_counter()
         res = active_set_newton(bp, x, ActiveSet.violated(bp, x, slack=1e-7), max_rounds=6)
+        polish_s.append(time.perf_counter() - t0)
+        solve_s.append(seconds)
         if res.settled and _largest(kkt_residuals(bp, res.x, res.multipliers)) < POLISH_TOL:
             errors.append(float(np.max(np.abs(x - res.x))))
     e = np.array(errors) if errors else np.full(1, np.nan)
@@ -82,6 +88,8 @@ def polish_errors(components: list[tuple], rng: np.random.Generator, sample: int
         "error_p90": float(np.percentile(e, 90)),
         "error_p99": float(np.percentile(e, 99)),
         "error_max": float(np.max(e)),
+        "clarabel_ms_median": 1e3 * float(np.median(solve_s)) if solve_s else float("nan"),
+        "polish_ms_median": 1e3 * float(np.median(polish_s)) if polish_s else float("nan"),
     }
 
 
@@ -104,4 +112,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"error of Clarabel's answer (max over cells): median {out['error_median']:.1e}, "
               f"p90 {out['error_p90']:.1e}, p99 {out['error_p99']:.1e}, "
               f"max {out['error_max']:.1e}")
+        print(f"time per component (median): Clarabel {out['clarabel_ms_median']:.1f} ms, "
+              f"polishing its answer {out['polish_ms_median']:.1f} ms")
     return 0

@@ -20,7 +20,7 @@ def two_cells() -> BallProjection:
 
 def test_error_of_an_answer_off_the_hand_worked_optimum():
     off = np.array([0.7 + 3e-6, 0.7 - 3e-6])  # feasible, mean exactly 0.7, 3e-6 from x*
-    out = polish_errors([(two_cells(), off, None), (two_cells(), np.full(2, 0.7), None)],
+    out = polish_errors([(two_cells(), off, 0.0), (two_cells(), np.full(2, 0.7), 0.0)],
                         np.random.default_rng(0), sample=2)
     assert out["certified"] == 2
     assert abs(out["error_max"] - 3e-6) < 1e-12
