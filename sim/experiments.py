@@ -13,12 +13,14 @@ processes (never forked).
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from actor.planner import plan_path
 from common.grid import Cell, GridMap
 from common.params import Params
 from sim.episode import run_episode
@@ -99,6 +101,7 @@ def run_scenario(
     """Run every variant on ``sims`` episodes; returns (per-episode rows, summary)."""
     uninformed = run_episode(grid, params, method("uninformed"))
     c_max = uninformed.cost
+    c_opt = full_knowledge_cost(grid, params)
     tasks = []
     for i in range(sims):
         starts = episode_starts(seed, i, scenario.n_sensors, grid, params)
@@ -106,7 +109,16 @@ def run_scenario(
             tasks.extend((v, d, i, starts) for d in v.directions)
     raw = _map(tasks, grid, params, workers, progress)
     rows = _merge_directions(raw, scenario, sims)
-    return rows, summarise(rows, scenario, c_max, uninformed.reached_goal)
+    return rows, summarise(rows, scenario, c_max, uninformed.reached_goal, c_opt=c_opt)
+
+
+def full_knowledge_cost(grid: GridMap, params: Params) -> float:
+    """C_opt: the Eq. (cell_cost) sum of the best Eq. (path) on the *true* map, start
+    included (as C is; a wall is crossed at N (eps + a) per cell, as the Actor would pay).
+    No method can cost less, so ``C_opt / C_max`` is the floor of r_cost (Eq. time_ratio)."""
+    best = plan_path(grid.values, params.start, params.goal, a=params.a, eps=params.eps,
+                     connectivity=params.connectivity)
+    return float(best.cost)
 
 
 def _map(tasks, grid, params, workers, progress) -> list[dict]:
@@ -147,8 +159,9 @@ def _merge_directions(raw: list[dict], scenario: Scenario, sims: int) -> list[di
 
 
 def summarise(rows: Sequence[dict], scenario: Scenario, c_max: float,
-              uninformed_ok: bool = True) -> dict:
-    """Per-variant r_cost, r_bits (with CI), success rate, path length, steps, bits."""
+              uninformed_ok: bool = True, *, c_opt: float | None = None) -> dict:
+    """Per-variant r_cost, r_bits (with CI), success rate, path length, steps, bits; with
+    ``c_opt`` (:func:`full_knowledge_cost`) also ``r_cost_floor = C_opt / C_max``."""
     labels = [v.label for v in scenario.variants]
     per = {lab: [r for r in rows if r["method"] == lab] for lab in labels}
     bits = {lab: [r["bits"] for r in per[lab]] for lab in labels}
@@ -172,6 +185,9 @@ def summarise(rows: Sequence[dict], scenario: Scenario, c_max: float,
     return {
         "scenario": scenario.name, "n_sensors": scenario.n_sensors, "sims": len(per[labels[0]]),
         "c_max": c_max, "uninformed_reached_goal": uninformed_ok,
+        "c_opt": c_opt if c_opt is not None and math.isfinite(c_opt) else None,
+        "r_cost_floor": (c_opt / c_max if c_opt is not None and math.isfinite(c_opt)
+                         and math.isfinite(c_max) and c_max > 0 else None),
         "b_max_method": bits_reference(bits), "methods": methods,
     }
 
@@ -188,4 +204,7 @@ def markdown_table(summary: dict) -> str:
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines.append("| success | " + " | ".join(f"{m[lab]['success_rate']:.0%}" for lab in labels)
                  + " |")
+    if summary.get("r_cost_floor") is not None:
+        lines += ["", f"r_cost floor (C_opt / C_max, the best path on the true map): "
+                      f"{summary['r_cost_floor']:.2f}"]
     return "\n".join(lines) + "\n"

@@ -37,3 +37,29 @@ def test_ci_matches_scipy_interval() -> None:
     lo, hi = stats.t.interval(0.95, len(x) - 1, loc=x.mean(), scale=stats.sem(x))
     assert (mean - half, mean + half) == pytest.approx((lo, hi))
     assert mean_ci95([2.0]) == (2.0, 0.0)
+
+
+def test_r_cost_floor_is_the_best_true_map_path_over_c_max() -> None:
+    """3 x 3 map, start (0, 0), goal (0, 2), a = 0.025: straight across costs
+    (0 + a) + (0.4 + a) + (0 + a) = 0.475; around the blocked centre, 7 free cells,
+    7 a = 0.175. So C_opt = 0.175 and, with C_max = 0.35, the floor is 0.5."""
+    from common.grid import GridMap
+    from common.params import Params
+    from sim.experiments import SCENARIOS, full_knowledge_cost, markdown_table, summarise
+
+    grid = GridMap(np.array([[0.0, 0.4, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]]))
+    params = Params().replace(start=(0, 0), goal=(0, 2))
+    c_opt = full_knowledge_cost(grid, params)
+    assert c_opt == pytest.approx(7 * 0.025)
+    s2 = SCENARIOS["scenario2"]
+    rows = [{"method": v.label, "cost": 0.3, "bits": 10.0, "reached_goal": True,
+             "path_length": 7.0, "steps": 6.0, "bits_per_sensor": 10.0} for v in s2.variants]
+    summary = summarise(rows, s2, 0.35, c_opt=c_opt)
+    assert summary["c_opt"] == pytest.approx(0.175)
+    assert summary["r_cost_floor"] == pytest.approx(0.5)
+    assert "r_cost floor (C_opt / C_max, the best path on the true map): 0.50" in markdown_table(
+        summary)
+    # a walled goal: the best path crosses the wall at Eq. (cell_cost)'s price N (eps + a),
+    # as the Actor's own C would: a + 3 (0.501 + 0.025) + a = 1.628
+    walled = GridMap(np.array([[0.0, 1.0, 0.0]]))
+    assert full_knowledge_cost(walled, params) == pytest.approx(0.05 + 3 * 0.526)
