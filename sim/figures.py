@@ -82,11 +82,14 @@ def ratio_bars(summary: dict, path: Path) -> Path:
     for off, key, colour in ((-w / 2, "r_cost", "#1f77b4"), (w / 2, "r_bits", "#ff7f0e")):
         ax.bar(x + off, [m[k][key] for k in labels], w, yerr=[m[k][key + "_ci95"] for k in labels],
                capsize=4, color=colour, label=key)
+    floor = summary.get("r_cost_floor")
+    if floor is not None:  # C_opt / C_max: no method can cost less
+        ax.axhline(floor, ls="--", lw=1.2, color="#1f77b4", label="r_cost floor (best path)")
     ax.set_xticks(x, labels)
-    ax.set_ylim(0, 1.15)
+    ax.set_ylim(0, 1.3)  # the band above 1 holds the legend, clear of the bars
     ax.set_ylabel("ratio")
     ax.set_title(f"{summary['scenario']}: {summary['sims']} episodes, 95% CI")
-    ax.legend()
+    ax.legend(loc="upper right", ncol=3, fontsize=9)
     ax.grid(axis="y", alpha=0.3)
     return _save(fig, path)
 
