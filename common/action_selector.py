@@ -142,8 +142,9 @@ def value_iteration(
         return V
     scale = float(np.max(np.abs(r))) if r.size else 0.0
     cap = 2 + (math.ceil(math.log(tol / scale) / math.log(gamma)) if scale > tol else 0)
+    moves = np.ascontiguousarray(T.T)  # (m, n): the max runs over contiguous rows, ~4x faster
     for _ in range(cap + 10):
-        V_new = r + gamma * V[T].max(axis=1)
+        V_new = r + gamma * V[moves].max(axis=0)
         done = float(np.max(np.abs(V_new - V))) < tol
         V = V_new
         if done:
