@@ -19,7 +19,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
-from typing import NamedTuple
 
 import clarabel
 import numpy as np
@@ -173,14 +172,6 @@ def _settings(overrides: dict[str, object] | None) -> clarabel.DefaultSettings:
 # -- the decoder's projection problem through Clarabel --------------------------------
 
 
-class _Entries(NamedTuple):
-    """Distinct sparse entries (row, col, data)."""
-
-    row: np.ndarray
-    col: np.ndarray
-    data: np.ndarray
-
-
 def symmetry_classes(p: BallProjection) -> tuple[np.ndarray, np.ndarray]:
     """Classes of interchangeable variables: the same column of ``G``, the same cones
     (with multiplicity), the same ``lo``, ``hi`` and ``c``. Returns each variable's class
@@ -232,20 +223,21 @@ def solve_ball_projection(
     centred = np.isnan(p.centre)
     nq = int(centred.sum())
     mcol = K + np.cumsum(centred) - 1
-    # G's columns summed per class, in G's stored order (as a sparse product would)
+    # G's columns summed per class, in G's stored order (as a sparse product would):
+    # the merged rows' entries (g_row, g_col, g_val)
     Gr = p.G.tocsr()
-    g_row = np.repeat(np.arange(Gr.shape[0]), np.diff(Gr.indptr))
-    keys, at = np.unique(g_row * K + cls[Gr.indices], return_inverse=True)
-    g_data = np.bincount(at.ravel(), weights=Gr.data, minlength=keys.size)
-    nz = g_data != 0
-    G = _Entries(keys[nz] // K, keys[nz] % K, g_data[nz])
+    entry_row = np.repeat(np.arange(Gr.shape[0]), np.diff(Gr.indptr))
+    keys, at = np.unique(entry_row * K + cls[Gr.indices], return_inverse=True)
+    sums = np.bincount(at.ravel(), weights=Gr.data, minlength=keys.size)
+    nz = sums != 0
+    g_row, g_col, g_val = keys[nz] // K, keys[nz] % K, sums[nz]
     eq = p.l == p.u
     ine = np.flatnonzero(~eq)
     n_eq = int(eq.sum())
     pos = np.empty(p.l.size, dtype=np.int64)
     pos[eq] = np.arange(n_eq)
     pos[ine] = n_eq + np.arange(ine.size)
-    low = ~eq[G.row]
+    low = ~eq[g_row]
     # box rows the rows and cones do not already imply (margin 1e-6), per class
     lo, hi = p.lo[rep], p.hi[rep]
     need_hi = np.ones(K, dtype=bool)
@@ -258,13 +250,13 @@ def solve_ball_projection(
     base = n_eq + 2 * ine.size
     nb = need_hi.size + need_lo.size
     rows = [
-        pos[G.row],
-        ine.size + pos[G.row[low]],
+        pos[g_row],
+        ine.size + pos[g_row[low]],
         base + np.arange(need_hi.size),
         base + need_hi.size + np.arange(need_lo.size),
     ]
-    cols = [G.col, G.col[low], need_hi, need_lo]
-    data = [G.data, -G.data[low], np.ones(need_hi.size), -np.ones(need_lo.size)]
+    cols = [g_col, g_col[low], need_hi, need_lo]
+    data = [g_val, -g_val[low], np.ones(need_hi.size), -np.ones(need_lo.size)]
     b_lin = np.concatenate([p.u[eq], p.u[ine], -p.l[ine], hi[need_hi], -lo[need_lo]])
     # cone entries: a class's entries in one cone become one entry of weight sqrt(count);
     # constants stay one entry each
