@@ -236,7 +236,7 @@ def _backtrack(
     tight = _is_tight(dist[src], cost[dst], dist[dst])
     tight_graph = _csr(src[tight], dst[tight], np.ones(int(tight.sum())), cost.size)
     hops = dijkstra(tight_graph, directed=True, indices=si, unweighted=True)
-    # the walk in Python floats: the same IEEE arithmetic as _is_tight, without numpy scalars
+    # the walk in Python floats (_is_tight_one), without numpy scalars
     d, cl, hp = dist.tolist(), cost.tolist(), hops.tolist()
     path = [gi]
     v = gi
@@ -247,8 +247,7 @@ def _backtrack(
             if not (0 <= pr < H and 0 <= pc < W):
                 continue
             u = pr * W + pc
-            if (hp[u] == hp[v] - 1 and math.isfinite(d[u])
-                    and abs(d[u] + cl[v] - d[v]) <= TIE_RTOL * (1.0 + abs(d[v]))):
+            if hp[u] == hp[v] - 1 and _is_tight_one(d[u], cl[v], d[v]):
                 break
         else:  # pragma: no cover - impossible: finite hops[v] means a tight predecessor exists
             raise AssertionError("planner backtracking lost the optimal path")
@@ -262,6 +261,12 @@ def _is_tight(dist_u: np.ndarray, cost_v: np.ndarray, dist_v: np.ndarray) -> np.
     with np.errstate(invalid="ignore"):
         gap = np.abs(dist_u + cost_v - dist_v)
     return np.isfinite(dist_u) & (gap <= TIE_RTOL * (1.0 + np.abs(dist_v)))
+
+
+def _is_tight_one(dist_u: float, cost_v: float, dist_v: float) -> bool:
+    """:func:`_is_tight` for one edge in Python floats (the same IEEE arithmetic)."""
+    return math.isfinite(dist_u) and abs(dist_u + cost_v - dist_v) <= TIE_RTOL * (
+        1.0 + abs(dist_v))
 
 
 # -- validation ---------------------------------------------------------------

@@ -342,3 +342,20 @@ def test_graph_built_directly_equals_scipys_coo_route(connectivity):
         assert np.array_equal(ours.indices, ref.indices)
         assert np.array_equal(ours.data, ref.data)
         assert ours.nnz == src.size
+
+
+def test_one_edge_tie_test_agrees_with_the_vectorised_one():
+    """The backtrack's scalar tie test and the vectorised one give the same verdicts,
+    exact ties, near ties at TIE_RTOL, misses and unreachable (inf) sources included."""
+    from actor.planner import TIE_RTOL, _is_tight, _is_tight_one
+
+    rng = np.random.default_rng(11)
+    du = rng.random(400) * 50
+    cv = rng.random(400)
+    dv = du + cv + rng.choice([0.0, 0.5, 2.0, -2.0], size=400) * TIE_RTOL * (1 + du + cv)
+    du[::37] = np.inf
+    vec = _is_tight(du, cv, dv)
+    one = [_is_tight_one(a, b, c)
+           for a, b, c in zip(du.tolist(), cv.tolist(), dv.tolist(), strict=True)]
+    assert vec.tolist() == one
+    assert 0 < sum(one) < len(one)
