@@ -45,6 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-profile", dest="profile", action="store_false",
                    help="skip the profiled episode (where the time goes)")
 
+
 #: (label, file suffix, function name) of the parts ``--profile`` reports
 PARTS = (
     ("encoder", "sensor/encoder.py", "choose"),

@@ -182,12 +182,13 @@ def summarise(rows: Sequence[dict], scenario: Scenario, c_max: float,
             "bits_per_sensor": float(np.mean([r["bits_per_sensor"] for r in per[lab]])),
             "cost": float(np.mean([r["cost"] for r in per[lab]])),
         }
+    # c_max > 0 is checked by cost_ratios above
+    has_floor = c_opt is not None and math.isfinite(c_opt) and math.isfinite(c_max)
     return {
         "scenario": scenario.name, "n_sensors": scenario.n_sensors, "sims": len(per[labels[0]]),
         "c_max": c_max, "uninformed_reached_goal": uninformed_ok,
-        "c_opt": c_opt if c_opt is not None and math.isfinite(c_opt) else None,
-        "r_cost_floor": (c_opt / c_max if c_opt is not None and math.isfinite(c_opt)
-                         and math.isfinite(c_max) and c_max > 0 else None),
+        "c_opt": c_opt if has_floor else None,
+        "r_cost_floor": c_opt / c_max if has_floor else None,
         "b_max_method": bits_reference(bits), "methods": methods,
     }
 
