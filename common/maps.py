@@ -30,13 +30,15 @@ import numpy as np
 from scipy import ndimage
 
 from common.grid import Cell, GridMap, MapError
-from common.ros_map import ROS_MODES, _read_text, load_ros_map, parse_pgm
+from common.ros_map import ROS_MODES, _read_text, check_map_file, load_ros_map, parse_pgm
 
 _MOVINGAI_FREE = ".GS"
 _MOVINGAI_BLOCKED = "@OTW"
 
 #: Default map: block-mean terrain slope at which a cell becomes an obstacle (degrees).
 SLOPE_OBSTACLE_DEG = 18.0
+#: The most cells a map may be resampled to (4096 x 4096).
+MAX_MAP_CELLS = 4096 * 4096
 #: Default map: the matplotlib sample DEM it is derived from.
 DEM_SAMPLE = "jacksboro_fault_dem.npz"
 _EARTH_RADIUS_M = 6_371_000.0
@@ -122,6 +124,16 @@ def _header_int(lines: list[str], i: int, key: str, path: Path) -> int:
 def load_npy_map(path: str | Path) -> GridMap:
     """Load a 2-D bool or real ``.npy`` array with values in [0, 1] (no pickles)."""
     path = Path(path)
+    check_map_file(path, ".npy file")
+    try:
+        with path.open("rb") as f:
+            magic = f.read(6)
+    except OSError as e:
+        raise MapError(f"{path}: cannot read .npy file: {e.strerror or e}") from None
+    if magic.startswith(b"PK\x03\x04"):
+        raise MapError(f"{path}: holds an .npz archive, expected a single .npy array")
+    if magic != b"\x93NUMPY":  # numpy would blame pickles, and suggest unpickling the file
+        raise MapError(f"{path}: not a valid .npy array file (no NumPy header)")
     try:  # memory-mapped, so a header that claims more data than the file holds fails cleanly
         loaded = np.load(path, mmap_mode="r", allow_pickle=False)
     except OSError as e:
@@ -175,7 +187,11 @@ def _check_size(size: object, source: str) -> tuple[int, int]:
     if not ok:
         raise MapError(f"{source}: resample size must be two positive integers (rows, cols), "
                        f"got {size!r}")
-    return int(size[0]), int(size[1])  # type: ignore[index]
+    h, w = int(size[0]), int(size[1])  # type: ignore[index]
+    if h * w > MAX_MAP_CELLS:
+        raise MapError(f"{source}: resample size {h}x{w} has more than the {MAX_MAP_CELLS} "
+                       "cells a map may have")
+    return h, w
 
 
 # -- the default map ---------------------------------------------------------------

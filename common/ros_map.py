@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import re
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -23,19 +24,40 @@ _ROS_REQUIRED = ("image", "resolution", "origin", "negate", "occupied_thresh", "
 _ROS_KEYS = (*_ROS_REQUIRED, "mode")
 _PNM_SPACE = b" \t\n\v\f\r"
 
+#: The largest map file read, in bytes (a 4096 x 4096 float64 .npy is 128 MiB).
+MAX_MAP_FILE_BYTES = 256 * 2**20
+
+
+def check_map_file(path: Path, what: str) -> None:
+    """MapError unless ``path`` is a regular file of at most MAX_MAP_FILE_BYTES: a device,
+    FIFO or endless file would otherwise hang the reader or exhaust memory."""
+    try:
+        st = path.stat()
+    except OSError as e:
+        raise MapError(f"{path}: cannot read {what}: {e.strerror or e}") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
+        raise MapError(f"{path}: cannot read {what}: {kind}")
+    if st.st_size > MAX_MAP_FILE_BYTES:
+        raise MapError(f"{path}: {what} is {st.st_size} bytes, more than the "
+                       f"{MAX_MAP_FILE_BYTES // 2**20} MiB a map file may have")
+
+
 def _read_bytes(path: Path, what: str) -> bytes:
+    check_map_file(path, what)
     try:
         return path.read_bytes()
     except OSError as e:
         raise MapError(f"{path}: cannot read {what}: {e.strerror or e}") from None
 
 
-def _read_text(path: Path, what: str) -> str:
+def _read_text(path: Path, what: str, encoding: str = "ascii") -> str:
     data = _read_bytes(path, what)
     try:
-        return data.decode("ascii")
+        return data.decode(encoding)
     except UnicodeDecodeError as e:
-        raise MapError(f"{path}: {what} is not ASCII text (byte {e.start})") from None
+        raise MapError(f"{path}: {what} is not {encoding.upper()} text (byte {e.start})"
+                       ) from None
 
 
 # -- ROS map_server --------------------------------------------------------------
@@ -49,7 +71,8 @@ def load_ros_map(yaml_path: str | Path, *, unknown: float = 0.5) -> GridMap:
     if isinstance(unknown, bool) or not isinstance(unknown, int | float) or not 0 <= unknown <= 1:
         raise MapError(f"{yaml_path}: the unknown-cell value must be a number in [0, 1], "
                        f"got {unknown!r}")
-    cfg = _ros_config(_parse_flat_yaml(_read_text(yaml_path, "map YAML"), yaml_path), yaml_path)
+    text = _read_text(yaml_path, "map YAML", "utf-8")
+    cfg = _ros_config(_parse_flat_yaml(text, yaml_path), yaml_path)
     image_path = yaml_path.parent / cfg["image"]
     if not image_path.is_file():
         raise MapError(f"{yaml_path}: image file {str(image_path)!r} is missing or not a file")

@@ -188,8 +188,8 @@ def test_ros_yaml_bad_lines(tmp_path: Path) -> None:
                         ("a b: 1\n", "line 1: expected 'key: value'")]:
         path.write_text(text)
         assert_map_error(load_map, path, names=path, match=match)
-    path.write_bytes(b"image: m\xe9.pgm\n")
-    assert_map_error(load_map, path, names=path, match="not ASCII")
+    path.write_bytes(b"image: m\xe9.pgm\n")  # Latin-1, not UTF-8
+    assert_map_error(load_map, path, names=path, match="not UTF-8")
     assert_map_error(load_map, tmp_path / "none.yaml", names="none.yaml", match="cannot read")
     assert_map_error(load_map, path, unknown=1.5, names=path, match="unknown-cell value")
 
@@ -331,6 +331,44 @@ def test_npy_random_bytes_never_crash(tmp_path: Path, data: bytes, prefix: bytes
     with pytest.raises(MapError) as info:
         load_map(path)
     assert str(path) in str(info.value)
+
+
+def test_ros_yaml_may_have_utf8_comments(tmp_path: Path) -> None:
+    path = write_ros(tmp_path, PIX)
+    path.write_text("# carte de l'étage, façade nord\n" + path.read_text(), encoding="utf-8")
+    (tmp_path / "plain").mkdir()
+    plain = write_ros(tmp_path / "plain", PIX)
+    np.testing.assert_array_equal(load_map(path).values, load_map(plain).values)
+
+
+def test_npy_junk_is_not_blamed_on_pickles(tmp_path: Path) -> None:
+    path = tmp_path / "j.npy"
+    path.write_bytes(b"\x80\x04junk that is no array")
+    assert_map_error(load_map, path, names=path, match="no NumPy header")
+    with pytest.raises(MapError) as info:
+        load_map(path)
+    assert "pickle" not in str(info.value)
+
+
+@pytest.mark.parametrize("ext", [".map", ".npy", ".yaml"])
+def test_devices_and_fifos_are_refused_without_reading(tmp_path: Path, ext: str) -> None:
+    import os
+
+    dev = tmp_path / f"zero{ext}"
+    dev.symlink_to("/dev/zero")  # endless: a read would exhaust memory
+    assert_map_error(load_map, dev, names=dev, match="not a regular file")
+    fifo = tmp_path / f"fifo{ext}"
+    os.mkfifo(fifo)  # a read would block for ever
+    assert_map_error(load_map, fifo, names=fifo, match="not a regular file")
+
+
+def test_oversized_map_files_are_refused_without_reading(tmp_path: Path, monkeypatch) -> None:
+    import common.ros_map
+
+    monkeypatch.setattr(common.ros_map, "MAX_MAP_FILE_BYTES", 100)
+    path = tmp_path / "big.map"
+    path.write_text("type octile\nheight 1\nwidth 200\nmap\n" + "." * 200 + "\n")
+    assert_map_error(load_map, path, names=path, match="more than the")
 
 
 def test_unknown_extension_and_directory(tmp_path: Path) -> None:

@@ -110,6 +110,15 @@ def test_resample_bad_size(size) -> None:
                      match="resample size must be two positive integers")
 
 
+def test_resample_refuses_sizes_beyond_the_cell_cap() -> None:
+    from common.maps import MAX_MAP_CELLS
+
+    assert MAX_MAP_CELLS == 4096 * 4096
+    assert_map_error(resample, GridMap(np.zeros((2, 2)), source="src"), (4097, 4096),
+                     names="src", match="more than the 16777216 cells")
+    assert resample(GridMap(np.zeros((2, 2))), (4096, 1)).shape == (4096, 1)
+
+
 # -- default map -------------------------------------------------------------------
 def independent_default_map() -> np.ndarray:
     """The documented recipe, with hand-written differences and a loop of overlaps."""
