@@ -97,6 +97,8 @@ class ZenohSettings:
                 isinstance(value, str) or not all(isinstance(e, str) for e in value)
             ):
                 raise ZenohConfigError(f"{name}: expected a tuple of endpoint strings")
+            for endpoint in value or ():
+                check_endpoint(endpoint, name)
         positive = (
             "lease_ms",
             "connect_timeout_ms",
@@ -178,7 +180,21 @@ def make_config(
         apply(config, settings.as_keys(), origin=origin)
     if extra:
         apply(config, extra, origin=origin)
+    _check_tls_files(config, origin)
     return config
+
+
+_TLS_FILES = ("root_ca_certificate", "connect_certificate", "connect_private_key",
+              "listen_certificate", "listen_private_key")
+
+
+def _check_tls_files(config: zenoh.Config, origin: str) -> None:
+    """Every certificate or key file the config names must exist: zenoh finds out only
+    when it dials, and a connecting node then retries in silence until it gives up."""
+    for name in _TLS_FILES:
+        value = get(config, f"transport/link/tls/{name}")
+        if isinstance(value, str) and value and not Path(value).is_file():
+            raise ZenohConfigError(f"{origin}: transport/link/tls/{name}: no such file {value}")
 
 
 def load_file(path: str | Path) -> zenoh.Config:
@@ -222,6 +238,28 @@ def unique_id() -> str:
         zid = secrets.token_hex(16)
         if zid[0] != "0":
             return zid
+
+
+_IP_ENDPOINT = re.compile(
+    r"(tcp|udp|tls|quic|ws)/(\[[0-9A-Fa-f:.]+\]|[^/:?#\[\]]+):(\d+)([?#].*)?"
+)
+
+
+def check_endpoint(endpoint: str, what: str = "endpoint") -> str:
+    """``endpoint`` if an IP endpoint (tcp/, udp/, tls/, quic/, ws/) has HOST:PORT, port 0-65535.
+
+    Zenoh accepts ``tcp/127.0.0.1`` or port 99999 in ``connect`` and retries it forever
+    without a word; other protocols are left to zenoh.
+    """
+    proto = endpoint.split("/", 1)[0]
+    if proto in ("tcp", "udp", "tls", "quic", "ws"):
+        m = _IP_ENDPOINT.fullmatch(endpoint)
+        if m is None or int(m.group(3)) > 65535:
+            raise ZenohConfigError(
+                f"{what}: {endpoint!r} is not {proto}/HOST:PORT (port 0-65535), "
+                f"e.g. {proto}/192.168.1.10:7447"
+            )
+    return endpoint
 
 
 def check_node_id(zid: str) -> str:

@@ -22,7 +22,7 @@ import pytest
 from bus_conformance import collect, wait_for
 
 from common.zenoh_bus import ZenohBus, ZenohBusError
-from common.zenoh_config import free_tcp_port, get, make_config
+from common.zenoh_config import free_tcp_port, get, load_file, make_config
 
 ROOT = Path(__file__).resolve().parents[2]
 SECURITY = ROOT / "deploy" / "security"
@@ -99,7 +99,7 @@ def connected(a: ZenohBus, b: ZenohBus) -> bool:
 
 # ------------------------------------------------------------------ the files
 def acl(path: Path) -> dict:
-    return get(make_config(path=path), "access_control")
+    return get(load_file(path), "access_control")
 
 
 def test_shipped_access_control_matches_the_key_scheme() -> None:
@@ -125,7 +125,7 @@ def test_shipped_access_control_matches_the_key_scheme() -> None:
                and "ingress" in r["flows"]]
     assert puts_in == [["p"]] and all(r in s_rules for p in s["policies"] for r in p["rules"])
     for f in ("actor.json5", "sensor.json5"):  # TLS only, mutual
-        conf = make_config(path=SECURITY / f)
+        conf = load_file(SECURITY / f)  # the file as shipped (no certificates here)
         assert get(conf, "transport/link/protocols") == ["tls"]
         assert get(conf, "transport/link/tls/enable_mtls") is True
         eps = get(conf, "listen/endpoints") + get(conf, "connect/endpoints")

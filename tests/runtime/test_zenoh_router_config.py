@@ -28,6 +28,7 @@ from common.zenoh_bus import ZenohBus, ZenohBusError, run_router
 from common.zenoh_config import (
     ZenohConfigError,
     ZenohSettings,
+    check_endpoint,
     free_tcp_port,
     get,
     make_config,
@@ -299,6 +300,9 @@ def test_link_budget_settings_name_the_right_zenoh_keys() -> None:
         (lambda p: ZenohSettings(lease_ms=0), "lease_ms"),
         (lambda p: ZenohSettings(connect="tcp/1.2.3.4:5"), "connect"),
         (lambda p: ZenohSettings(sn_resolution="12bit"), "sn_resolution"),
+        (lambda p: ZenohSettings(connect=("tcp/127.0.0.1",)), "not tcp/HOST:PORT"),
+        (lambda p: ZenohSettings(connect=("tcp/127.0.0.1:99999",)), "port 0-65535"),
+        (lambda p: ZenohSettings(listen=("udp/:7447",)), "not udp/HOST:PORT"),
     ],
 )
 def test_bad_configs_raise_typed_errors_naming_the_culprit(tmp_path, make, needle) -> None:
@@ -306,6 +310,14 @@ def test_bad_configs_raise_typed_errors_naming_the_culprit(tmp_path, make, needl
         make(tmp_path)
     assert isinstance(e.value, TdeError)
     assert " at /" not in str(e.value)  # no Rust source locations in messages
+
+
+@pytest.mark.parametrize("endpoint", ["tcp/192.168.1.10:7447", "tcp/0.0.0.0:0", "tcp/[::1]:7447",
+                                      "tls/actor.example:7448", "udp/10.0.0.1:7447#iface=eth0",
+                                      "tcp/host:7447?prio=1", "unixsock-stream//tmp/z.sock"])
+def test_well_formed_endpoints_pass_the_check(endpoint) -> None:
+    assert check_endpoint(endpoint) == endpoint
+    ZenohSettings(connect=(endpoint,), listen=(endpoint,))
 
 
 def _write(directory: Path, text: str) -> Path:
@@ -388,3 +400,14 @@ def test_relay_rate_limit_paces_the_reader() -> None:
         c.sendall(bytes(20_000))
         recv_exactly(c, 20_000)
         assert time.monotonic() - t0 >= 0.18  # 20 kB at 100 kB/s, each way paced
+
+
+def test_a_missing_certificate_file_is_named_before_any_dialling(tmp_path) -> None:
+    ca = tmp_path / "ca.crt"
+    ca.write_text("not checked here, only that it exists")
+    extra = {"transport/link/tls/root_ca_certificate": str(ca),
+             "transport/link/tls/connect_certificate": str(tmp_path / "sensor.crt")}
+    with pytest.raises(ZenohConfigError,
+                       match=r"tls/connect_certificate: no such file .*sensor\.crt"):
+        make_config(extra=extra)
+    make_config(extra={"transport/link/tls/root_ca_certificate": str(ca)})  # present: fine
