@@ -124,7 +124,7 @@ class ActorRuntime:
                 break
             time.sleep(0.01)
         self.missing_at_start = sorted(want - self.alive_ids())
-        if self.missing_at_start:
+        if self.missing_at_start and not self.stop.is_set():
             log.warning("actor: starting without Sensors %s (not alive after %.1f s)",
                         self.missing_at_start, self.mission.join_timeout_s)
 

@@ -115,6 +115,19 @@ class PayloadFormat:
             )
 
 
+def check_codebook_fits(params: Params, codebook: Codebook) -> None:
+    """CodebookError unless ``codebook`` suits the mission's ``params``: its templates
+    cover the Sensor's ``sensor_view x sensor_view`` window and its K templates fit in
+    n_a bits. Checked before a run starts; otherwise every Sensor fails every round."""
+    side = params.sensor_view
+    if codebook.window != (side, side):
+        raise CodebookError(
+            f"{codebook.source}: templates are {codebook.window[0]}x{codebook.window[1]}, "
+            f"but sensor_view = {side}"
+        )
+    PayloadFormat.from_params(params).check_codebook(codebook)
+
+
 @dataclass(frozen=True, eq=False)
 class SensorMessage:
     """One Sensor transmission: who, when, where (row, col), theta (1-based), o and V (or None)."""
@@ -304,6 +317,7 @@ __all__ = [
     "CodecError",
     "PayloadFormat",
     "SensorMessage",
+    "check_codebook_fits",
     "decode_message",
     "encode_message",
     "to_abstraction",

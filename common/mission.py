@@ -175,6 +175,13 @@ class Mission:
 
         grid, p = self.grid, self.params
         check_start_goal(grid, p.start, p.goal, eps=p.eps, connectivity=p.connectivity)
+        from common.codebook import CodebookError, default_codebook
+        from common.codec import check_codebook_fits
+
+        try:
+            check_codebook_fits(p, default_codebook())
+        except CodebookError as e:
+            raise MissionError(f"{self.source}: [params]: {e}") from None
         for sid, cell in self.sensor_starts().items():
             if not window_fits(cell, (p.sensor_view, p.sensor_view), grid.shape):
                 raise MissionError(
@@ -344,6 +351,8 @@ def _check_mission(m: Mission) -> None:
 
     if m.method not in METHODS:
         raise fail(f"[mission] field 'method' must be one of {METHODS}, got {m.method!r}")
+    if not isinstance(m.seed, int) or isinstance(m.seed, bool) or m.seed < 0:
+        raise fail(f"[mission] field 'seed' must be an integer >= 0, got {m.seed!r}")
     n = m.sensor_count
     if m.n_sensors is not None and not 0 <= m.n_sensors <= MAX_SENSORS:
         raise fail(f"[mission] field 'sensors' must lie in 0..{MAX_SENSORS}, got {m.n_sensors}")

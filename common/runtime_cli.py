@@ -155,6 +155,14 @@ def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
     return bus, framing, list(endpoints)
 
 
+def _check_out_dir(path: Path, flag: str) -> None:
+    """Create the output folder now, so a bad path fails before the mission, not after."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise TdeError(f"{flag} {path}: cannot create the folder: {e}") from None
+
+
 def _line(args: argparse.Namespace, text: str) -> None:
     if args.ready_lines:
         print(text, flush=True)
@@ -166,6 +174,8 @@ def run_actor_cmd(args: argparse.Namespace) -> int:
 
     setup_logging(args, "actor")
     mission = load_cli_mission(args)
+    if args.out:
+        _check_out_dir(args.out, "--out")
     plog = recovered = contents = None
     if args.log is not None:
         from actor.replay import fault_wrapped, open_payload_log
@@ -265,11 +275,20 @@ def run_sensor_cmd(args: argparse.Namespace) -> int:
 
     setup_logging(args, f"sensor{args.id}")
     mission = load_cli_mission(args)
+    if args.stats:
+        _check_out_dir(args.stats.parent, "--stats")
     if args.id not in mission.sensor_ids:
         raise TdeError(f"--id {args.id}: this mission has Sensors {mission.sensor_ids}")
     p = mission.run_params()
     logic, start = sensor_logic(mission, args.id)
-    start = args.start or start
+    if args.start is not None:
+        from common.grid import window_fits
+
+        if not window_fits(args.start, (p.sensor_view, p.sensor_view), mission.grid.shape):
+            raise TdeError(f"--start {args.start}: a {p.sensor_view}x{p.sensor_view} Sensor "
+                           f"view there does not fit on the {mission.grid.height}x"
+                           f"{mission.grid.width} map")
+        start = args.start
     world = World(mission.grid, actor_view=p.actor_view, sensor_view=p.sensor_view)
     stop = install_stop(args)
     vehicle = None

@@ -99,7 +99,7 @@ class VehicleLink:
             self._conn = mavutil.mavlink_connection(
                 self.endpoint, source_system=self.source[0], source_component=self.source[1],
                 autoreconnect=True)
-        except OSError as e:
+        except (OSError, ValueError, OverflowError) as e:
             raise VehicleLinkError(f"endpoint {self.endpoint!r}: cannot open: {e}") from None
         if self.signing_key is not None:
             self._conn.setup_signing(self.signing_key, sign_outgoing=True,

@@ -281,10 +281,13 @@ def run(args: argparse.Namespace) -> int:
     from common.runtime_cli import load_cli_mission, mission_argv, summary_line
 
     mission = load_cli_mission(args)  # fail on bad input before starting anything
-    if args.timeout <= 0:
+    if not args.timeout > 0:  # also refuses nan
         raise UserError("--timeout must be > 0 seconds")
     workdir = args.out or Path(tempfile.mkdtemp(prefix="tde-launch-"))
-    workdir.mkdir(parents=True, exist_ok=True)
+    try:
+        workdir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"--out {workdir}: cannot create the folder: {e}") from None
     actor_args = ["--out", str(workdir)]
     if args.out:
         actor_args += ["--figures"]

@@ -129,12 +129,14 @@ def build_config(sysid: int, s: dict[str, Any]) -> Any:
     limits = KinematicLimits(max_speed_mps=s["max_speed"], max_climb_mps=s["max_climb"],
                              max_descent_mps=s["max_descent"], max_accel_mps2=s["max_accel"])
     key = s["signing_key"]
+    if not s["failsafe"] >= 0:  # also NaN
+        raise UserError(f"failsafe must be >= 0 s (0: off), got {s['failsafe']!r}")
     return VehicleConfig(
         sysid=sysid, geo=geo, limits=limits, physics_dt_s=s["physics_dt"],
         telemetry_hz=s["telemetry_hz"], heartbeat_hz=s["heartbeat_hz"],
         failsafe_timeout_s=s["failsafe"] if s["failsafe"] > 0 else None,
         lockstep=s["lockstep"], max_alt_m=s["max_alt"],
-        signing_key=signing_key_from_text(key) if key else None,
+        signing_key=signing_key_from_text(key) if key is not None else None,
     )
 
 

@@ -143,6 +143,22 @@ def test_bad_fields_name_the_file_table_and_field(tmp_path, text, needles) -> No
         assert needle in msg
 
 
+def test_overrides_are_checked_like_the_file(tmp_path) -> None:
+    with pytest.raises(MissionError, match="'seed' must be an integer >= 0, got -1"):
+        Mission().override(seed=-1)
+    with pytest.raises(MissionError, match="'seed' must be an integer >= 0"):
+        load_mission(write(tmp_path, "[mission]\nseed = -4\n"))
+
+
+def test_a_codebook_the_params_cannot_address_is_refused_before_the_mission(tmp_path) -> None:
+    p = write(tmp_path, "[params]\nn_a = 2\n")
+    with pytest.raises(MissionError) as e:
+        load_mission(p).check()
+    assert str(p) in str(e.value) and "10 templates, but n_a = 2" in str(e.value)
+    with pytest.raises(MissionError, match="templates are 7x7, but sensor_view = 5"):
+        Mission().override(sets=("sensor_view=5",)).check()
+
+
 def test_missing_file_and_directory(tmp_path) -> None:
     with pytest.raises(MissionError, match="no such mission file"):
         load_mission(tmp_path / "nope.toml")

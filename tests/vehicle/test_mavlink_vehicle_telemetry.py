@@ -275,6 +275,19 @@ def test_cli_config_errors_name_the_setting(tmp_path, capsys, toml, message) -> 
     assert message in capsys.readouterr().err
 
 
+def test_cli_refuses_an_empty_signing_key_rather_than_fly_unsigned(tmp_path, capsys) -> None:
+    empty = tmp_path / "empty.key"
+    empty.write_text("")
+    for flags in (["--signing-key", ""], ["--signing-key-file", str(empty)]):
+        assert main(["--id", "1", "--mavlink", "udpin:127.0.0.1:0", *flags]) == 2
+        assert "signing key: empty" in capsys.readouterr().err
+
+
+def test_cli_rejects_a_negative_failsafe(capsys) -> None:
+    assert main(["--id", "1", "--mavlink", "udpin:127.0.0.1:0", "--failsafe", "-1"]) == 2
+    assert "failsafe must be >= 0" in capsys.readouterr().err
+
+
 def test_cli_rejects_a_bad_home_cell(capsys) -> None:
     assert main(["--id", "1", "--mavlink", "udpin:127.0.0.1:0", "--home-cell", "70,0"]) == 2
     assert "home_cell" in capsys.readouterr().err

@@ -1,0 +1,53 @@
+"""Bad flags of ``tde actor``, ``tde sensor`` and ``tde launch`` fail at once with one line
+(exit 2), before any session is opened or any mission round is run."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+
+from common.errors import TdeError
+from sensor.vehicle_link import VehicleLink, VehicleLinkError
+from sim.vehicle.geo import GeoFrame
+
+
+def tde(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "common.cli", *args], capture_output=True,
+                          text=True, timeout=120)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["actor", "--seed", "-1"], "'seed' must be an integer >= 0"),
+        (["sensor", "--id", "1", "--seed", "-2"], "'seed' must be an integer >= 0"),
+        (["actor", "--out", "FILE"], "cannot create the folder"),
+        (["sensor", "--id", "1", "--stats", "FILE/stats.json"], "--stats"),
+        (["sensor", "--id", "1", "--start", "999,999"], "does not fit on the 64x64 map"),
+        (["sensor", "--id", "1", "--connect", "tcp/127.0.0.1"], "not tcp/HOST:PORT"),
+        (["sensor", "--id", "1", "--connect", "tcp/127.0.0.1:99999"], "port 0-65535"),
+        (["launch", "--timeout", "nan"], "--timeout must be > 0"),
+        (["launch", "--out", "FILE"], "cannot create the folder"),
+        (["actor", "--set", "n_a=3"], "n_a = 3 bits address only 8"),
+    ],
+)
+def test_bad_runtime_flags_fail_at_once(tmp_path, args, needle) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    args = [a.replace("FILE", str(blocker)) for a in args]
+    t0 = time.monotonic()
+    out = tde(*args)
+    assert out.returncode == 2, out.stderr
+    assert needle in out.stderr and "Traceback" not in out.stderr
+    assert time.monotonic() - t0 < 30  # not after a join timeout (60 s)
+
+
+@pytest.mark.parametrize("endpoint", ["udpout:127.0.0.1", "udpin:127.0.0.1:99999"])
+def test_a_malformed_vehicle_endpoint_is_a_typed_error(endpoint) -> None:
+    link = VehicleLink(endpoint, sysid=1, geo=GeoFrame(), heartbeat_period=None)
+    with pytest.raises(VehicleLinkError, match="cannot open") as e:
+        link.connect()
+    assert isinstance(e.value, TdeError)
