@@ -28,18 +28,22 @@ def _xy(cells: Sequence[Cell]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def snapshot(values: np.ndarray, result, t: int, path: Path, *, title: str = "") -> Path:
-    """Fig. 7-style snapshot at round ``t``: true map, paths, Sensor trajectories."""
-    rounds = result.rounds
-    if not rounds:
+    """Fig. 7-style snapshot at time step ``t``: true map, the Actor's path up to its cell
+    at ``t`` (marked), the path it predicted in its last round up to ``t``, the Sensors'
+    trajectories. ``t`` past the last step shows the end of the episode."""
+    if isinstance(t, bool) or not isinstance(t, int | np.integer) or t < 0:
+        raise ValueError(f"snapshot time step must be an integer >= 0, got {t!r}")
+    if not result.rounds and len(result.actor_path) > 1:
         raise ValueError("snapshot needs an episode run with record=True")
-    t = min(t, rounds[-1].t)
-    rec = next(r for r in rounds if r.t == t)
+    t = min(int(t), len(result.actor_path) - 1)
+    rec = next((r for r in reversed(result.rounds) if r.t <= t), None)
     fig, ax = plt.subplots(figsize=(6.9, 5.2), dpi=120)
     ax.imshow(values, cmap="Greys", vmin=0, vmax=1, origin="upper")
     x, y = _xy(result.actor_path[: t + 1])
     ax.plot(x, y, "-", color="#1f77b4", lw=2.2, label="Actor path so far")
-    x, y = _xy(rec.path)
-    ax.plot(x, y, "--", color="#2ca02c", lw=2.0, label="Actor predicted path")
+    if rec is not None:
+        x, y = _xy(rec.path)
+        ax.plot(x, y, "--", color="#2ca02c", lw=2.0, label="Actor predicted path")
     for k, (sid, traj) in enumerate(sorted(result.sensor_trajectories.items())):
         x, y = _xy(traj[: t + 1])
         ax.plot(x, y, "-", color=SENSOR_COLOURS[k % len(SENSOR_COLOURS)], lw=1.4,
@@ -48,7 +52,9 @@ def snapshot(values: np.ndarray, result, t: int, path: Path, *, title: str = "")
     sx, sy = _xy([result.actor_path[0]])
     gx, gy = _xy([result.goal])
     ax.plot(sx, sy, "s", color="#1f77b4", ms=8, label="start")
-    ax.plot(gx, gy, "*", color="#2ca02c", ms=13, mec="k", label="goal")
+    ax.plot(gx, gy, "*", color="#2ca02c", ms=13, mec="k", label="goal", zorder=4)
+    ax.plot(*_xy([result.actor_path[t]]), "o", color="#1f77b4", ms=8, mec="w", mew=1.5,
+            label="Actor now", zorder=5)
     ax.set_title(title or f"t = {t}")
     ax.set_xlabel("column")
     ax.set_ylabel("row")
@@ -86,7 +92,9 @@ def ratio_bars(summary: dict, path: Path) -> Path:
     if floor is not None:  # C_opt / C_max: no method can cost less
         ax.axhline(floor, ls="--", lw=1.2, color="#1f77b4", label="r_cost floor (best path)")
     ax.set_xticks(x, labels)
-    ax.set_ylim(0, 1.3)  # the band above 1 holds the legend, clear of the bars
+    tops = [m[k][key] + m[k][key + "_ci95"] for k in labels for key in ("r_cost", "r_bits")]
+    top = max([1.0, *(v for v in tops if np.isfinite(v))])
+    ax.set_ylim(0, 1.3 * top)  # the band above the bars and whiskers holds the legend
     ax.set_ylabel("ratio")
     ax.set_title(f"{summary['scenario']}: {summary['sims']} episodes, 95% CI")
     ax.legend(loc="upper right", ncol=3, fontsize=9)

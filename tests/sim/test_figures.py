@@ -1,0 +1,74 @@
+"""The figures' content: what a snapshot draws at a time step, and the bar chart's range."""
+
+from __future__ import annotations
+
+import pytest
+
+from common.maps import default_map
+from common.params import Params
+from sim import figures
+from sim.episode import run_episode
+from sim.methods import method
+
+
+@pytest.fixture(scope="module")
+def episode():
+    params = Params().replace(T=4, ell=2)
+    return run_episode(default_map(), params, method("tde"), [(10, 28), (12, 31)], record=True)
+
+
+def _drawn(monkeypatch, draw) -> dict:
+    """Run ``draw`` and return the saved figure's lines by label."""
+    seen = {}
+
+    def keep(fig, path):
+        seen.update({ln.get_label(): ln for ln in fig.axes[0].get_lines()})
+        figures.plt.close(fig)
+        return path
+
+    monkeypatch.setattr(figures, "_save", keep)
+    draw()
+    return seen
+
+
+def _cells(line) -> list[tuple[int, int]]:
+    return [(int(r), int(c)) for c, r in zip(line.get_xdata(), line.get_ydata(), strict=True)]
+
+
+def test_snapshot_draws_the_path_up_to_t_and_marks_the_actor(monkeypatch, episode, tmp_path):
+    t = 3
+    lines = _drawn(monkeypatch, lambda: figures.snapshot(
+        default_map().values, episode, t, tmp_path / "s.png"))
+    assert _cells(lines["Actor path so far"]) == [tuple(c) for c in episode.actor_path[: t + 1]]
+    assert _cells(lines["Actor now"]) == [tuple(episode.actor_path[t])]
+    assert _cells(lines["Actor predicted path"]) == [tuple(c) for c in episode.rounds[t].path]
+    assert _cells(lines["Sensor 1"])[0] == (10, 28)
+
+
+def test_a_snapshot_past_the_last_round_shows_the_actor_at_the_goal(monkeypatch, episode,
+                                                                   tmp_path):
+    assert episode.reached_goal
+    lines = _drawn(monkeypatch, lambda: figures.snapshot(
+        default_map().values, episode, 10_000, tmp_path / "s.png"))
+    assert _cells(lines["Actor now"]) == [tuple(Params().goal)]
+    assert len(_cells(lines["Actor path so far"])) == episode.steps + 1
+    with pytest.raises(ValueError, match=">= 0"):
+        figures.snapshot(default_map().values, episode, -1, tmp_path / "s.png")
+
+
+def test_the_bar_chart_range_holds_the_tallest_whisker(monkeypatch, tmp_path):
+    seen = {}
+
+    def keep(fig, path):
+        seen["ylim"] = fig.axes[0].get_ylim()
+        figures.plt.close(fig)
+        return path
+
+    monkeypatch.setattr(figures, "_save", keep)
+    row = {"r_cost": 0.9, "r_cost_ci95": 0.6, "r_bits": 0.2, "r_bits_ci95": 0.1}
+    summary = {"scenario": "s", "sims": 2, "methods": {"A": row, "B": {**row, "r_cost": 0.3}}}
+    figures.ratio_bars(summary, tmp_path / "r.png")
+    assert seen["ylim"] == pytest.approx((0.0, 1.3 * 1.5))
+    small = {**row, "r_cost_ci95": 0.05}
+    figures.ratio_bars({**summary, "methods": {"A": small}}, tmp_path / "r.png")
+    assert seen["ylim"] == pytest.approx((0.0, 1.3))
