@@ -25,6 +25,7 @@ import time
 import numpy as np
 
 import common.decoder as decoder_module
+from common.argtypes import nonneg_int, pos_int
 from common.maps import default_map
 from common.params import Params
 from common.projection import ActiveSet, kkt_residuals
@@ -38,9 +39,10 @@ POLISH_TOL = 1e-11
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--episode", type=int, default=0, help="Scenario-1 episode index")
-    p.add_argument("--sample", type=int, default=200, help="components polished (seeded sample)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episode", type=nonneg_int, default=0, help="Scenario-1 episode index")
+    p.add_argument("--sample", type=pos_int, default=200,
+                   help="components polished (seeded sample)")
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 

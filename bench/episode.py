@@ -29,6 +29,7 @@ import statistics
 import sys
 import time
 
+from common.argtypes import nonneg_int, pos_int
 from common.maps import default_map
 from common.params import Params
 from sim.episode import run_episode
@@ -37,10 +38,10 @@ from sim.methods import method
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--repeats", type=int, default=3, help="Scenario-1 episodes timed (median)")
-    p.add_argument("--sims", type=int, default=100, help="episodes per column projected")
-    p.add_argument("--workers", type=int, default=2, help="workers assumed by the projection")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--repeats", type=pos_int, default=3, help="Scenario-1 episodes timed (median)")
+    p.add_argument("--sims", type=pos_int, default=100, help="episodes per column projected")
+    p.add_argument("--workers", type=pos_int, default=2, help="workers assumed by the projection")
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--no-profile", dest="profile", action="store_false",
                    help="skip the profiled episode (where the time goes)")
@@ -104,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
             total = sum(_timed(grid, params, v, d, starts)[0] for d in v.directions)
             per_variant[f"{scenario.name}/{v.label}"] = total
             print(f"{scenario.name} {v.label}: {total:.2f} s", file=sys.stderr)
-    projected = args.sims * sum(per_variant.values()) / max(1, args.workers)
+    projected = args.sims * sum(per_variant.values()) / args.workers
     shares = None
     if args.profile:
         shares = profile_shares(grid, params, l10,

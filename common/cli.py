@@ -42,6 +42,7 @@ def main(argv: list[str] | None = None) -> int:
 def run_parsed(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
     """Parse ``argv`` and run the chosen subcommand; input errors print one line, exit 2."""
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # for the records of a run
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

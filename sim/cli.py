@@ -8,6 +8,7 @@ import json
 import sys
 from pathlib import Path
 
+from common.argtypes import nonneg_int, pos_int
 from common.errors import UserError
 from common.grid import Cell, GridMap
 from common.params import Params, load_params
@@ -52,7 +53,28 @@ def resolve_mission(args: argparse.Namespace) -> tuple[GridMap, Params]:
         grid = resample(grid, args.map_size)
     check_start_goal(grid, params.start, params.goal, eps=params.eps,
                      connectivity=params.connectivity)
+    from common.codebook import default_codebook
+    from common.codec import check_codebook_fits
+
+    check_codebook_fits(params, default_codebook())  # not in every Sensor's every round
+    if getattr(args, "out", None) is not None:
+        check_out_dir(args.out)
     return grid, params
+
+
+def check_out_dir(out: Path) -> None:
+    """``--out`` must be a folder we can create and write: checked before the run, so a
+    long experiment never ends in an error that loses its results."""
+    import os
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"--out {out}: cannot create the folder: {e.strerror or e}") from None
+    if not out.is_dir():
+        raise UserError(f"--out {out}: exists and is not a folder")
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise UserError(f"--out {out}: the folder is not writable")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -61,14 +83,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", default="tde",
                    choices=["uninformed", "tde", "greedy", "tde-single", "as", "fi"])
     p.add_argument("--l", dest="ell", type=int, help="MDP neighbourhood radius l")
-    p.add_argument("--sensors", type=int, default=3, help="number of Sensors (default 3)")
+    p.add_argument("--sensors", type=int,
+                   help="number of Sensors (default 3; 1 for tde-single, as, fi; "
+                   "the number of --sensor-starts when given)")
     p.add_argument("--sensor-starts", type=_cells, metavar="R,C;R,C",
                    help="Sensor start cells (default: drawn from --seed)")
     p.add_argument("--direction", choices=["cw", "ccw"], default="cw",
                    help="square direction for the predefined-path methods")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--snapshot", type=_ints, default=[], metavar="T1,T2",
-                   help="write Fig. 7-style snapshots at these rounds")
+                   help="write Fig. 7-style snapshots at these rounds (needs --out)")
     p.add_argument("--out", type=Path, help="folder for summary.json and figures")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=run_sim)
@@ -76,9 +100,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser("experiment", help="run a scenario of the paper (Tables 1 and 2)")
     e.add_argument("scenario", choices=["scenario1", "scenario2", "link-budget"])
     add_map_arguments(e)
-    e.add_argument("--sims", type=int, default=100, help="episodes (default 100)")
-    e.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--sims", type=pos_int, default=100, help="episodes (default 100)")
+    e.add_argument("--workers", type=pos_int, default=2, help="worker processes (default 2)")
+    e.add_argument("--seed", type=nonneg_int, default=0)
     e.add_argument("--out", type=Path, default=Path("runs/experiment"))
     e.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     from sim.link_budget_cli import add_arguments as link_budget_arguments
@@ -103,9 +127,9 @@ def run_sim(args: argparse.Namespace) -> int:
     if args.ell is not None:
         params = params.replace(ell=args.ell)
     m = method(args.method, direction=args.direction)
-    n = 1 if args.method in ("tde-single", "as", "fi") else args.sensors
-    if n < 0 or n > 255:
-        raise UserError(f"--sensors must lie in 0..255, got {n}")
+    n = _sensor_count(args)
+    if args.snapshot and args.out is None:
+        raise UserError("--snapshot writes figures: give --out DIR too")
     starts = args.sensor_starts or episode_starts(args.seed, 0, n, grid, params)
     for s in starts:
         from common.grid import window_fits
@@ -117,7 +141,8 @@ def run_sim(args: argparse.Namespace) -> int:
     base = run_episode(grid, params, method("uninformed"))
     summary = {**res.summary(), "uninformed_cost": base.cost,
                "cost_ratio": res.cost / base.cost if base.cost else None, "seed": args.seed,
-               "map": grid.source, "start": list(params.start), "goal": list(params.goal)}
+               "map": grid.source, "start": list(params.start), "goal": list(params.goal),
+               "ell": params.ell}
     if args.out:
         write_episode_outputs(args.out, grid, res, summary, args.snapshot)
     if args.json:
@@ -135,6 +160,7 @@ def write_episode_outputs(out: Path, grid: GridMap, res, summary: dict,
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     for t in snapshots or [res.steps // 2, res.steps]:
+        t = min(t, res.steps)  # after the last step the picture no longer changes
         figures.snapshot(grid.values, res, t, out / f"snapshot_t{t}.png")
     if res.estimate is not None:
         figures.decoded_maps(grid.values, res.estimate, res.uncertainty, out / "decoded.png")
@@ -146,8 +172,6 @@ def run_experiment(args: argparse.Namespace) -> int:
     from sim import figures
     from sim.experiments import SCENARIOS, markdown_table, run_scenario
 
-    if args.sims < 1 or args.workers < 1:
-        raise UserError("--sims and --workers must be >= 1")
     if args.scenario == "link-budget":
         from sim.link_budget_cli import run_link_budget_cmd
 
@@ -155,14 +179,15 @@ def run_experiment(args: argparse.Namespace) -> int:
     grid, params = resolve_mission(args)
     scenario = SCENARIOS[args.scenario]
     tty = sys.stderr.isatty()
-    bar = tqdm(total=None, desc=args.scenario, unit="ep", file=sys.stderr, disable=not tty)
+    # a run is one episode of one method (AS and FI: one per square direction)
+    bar = tqdm(total=None, desc=args.scenario, unit="run", file=sys.stderr, disable=not tty)
     step = {"next": 0}
 
     def progress(done: int, total: int) -> None:
         bar.total = total
         bar.update(done - bar.n)
         if not tty and (done >= step["next"] or done == total):  # a log line every 5 %
-            print(f"{args.scenario}: {done}/{total} episodes", file=sys.stderr, flush=True)
+            print(f"{args.scenario}: {done}/{total} episode runs", file=sys.stderr, flush=True)
             step["next"] = done + max(1, total // 20)
 
     rows, summary = run_scenario(scenario, grid, params, sims=args.sims, seed=args.seed,
@@ -177,12 +202,13 @@ def run_experiment(args: argparse.Namespace) -> int:
         writer.writerows(rows)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "table.md").write_text(markdown_table(summary))
+    (out / "config.json").write_text(json.dumps(run_config(args, grid, params), indent=2) + "\n")
     figures.ratio_bars(summary, out / "ratios.png")
     if args.json:
         print(json.dumps(summary))
     else:
         print(markdown_table(summary))
-        print(f"wrote {out}/episodes.csv, summary.json, table.md, ratios.png")
+        print(f"wrote {out}/episodes.csv, summary.json, table.md, config.json, ratios.png")
     return 0
 
 
@@ -197,11 +223,48 @@ def _cells(text: str) -> list[Cell]:
     return [_cell(p) for p in text.split(";") if p.strip()]
 
 
+def run_config(args: argparse.Namespace, grid: GridMap, params: Params) -> dict:
+    """What reproduces an experiment: the command line, the map, every parameter."""
+    from dataclasses import asdict
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        tde_version = version("tde")
+    except PackageNotFoundError:
+        tde_version = None
+    return {"command": ["tde", *getattr(args, "argv", sys.argv[1:])],
+            "scenario": args.scenario, "sims": args.sims, "seed": args.seed,
+            "workers": args.workers, "map": grid.source,
+            "map_shape": list(grid.shape), "params": asdict(params), "tde_version": tde_version}
+
+
+def _sensor_count(args: argparse.Namespace) -> int:
+    """The number of Sensors: none for Uninformed, one for the single-Sensor methods, else
+    ``--sensors`` (default 3); ``--sensor-starts`` must agree with it."""
+    single = args.method in ("tde-single", "as", "fi")
+    given = len(args.sensor_starts) if args.sensor_starts else None
+    if args.method == "uninformed":
+        if given or args.sensors:
+            raise UserError("--method uninformed has no Sensors: drop --sensors/--sensor-starts")
+        return 0
+    n = args.sensors if args.sensors is not None else given or (1 if single else 3)
+    if single and n != 1:
+        raise UserError(f"--method {args.method} has one Sensor, got {n}")
+    if given is not None and given != n:
+        raise UserError(f"--sensors {n} but {given} --sensor-starts")
+    if not 0 <= n <= 255:
+        raise UserError(f"--sensors must lie in 0..255, got {n}")
+    return n
+
+
 def _ints(text: str) -> list[int]:
     try:
-        return [int(p) for p in text.split(",") if p.strip()]
+        values = [int(p) for p in text.split(",") if p.strip()]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected integers like 8,61, got {text!r}") from None
+    if not values or min(values) < 0:
+        raise argparse.ArgumentTypeError(f"expected rounds >= 0 like 8,61, got {text!r}")
+    return values
 
 
 def _size(text: str) -> tuple[int, int]:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from actor.planner import plan_path
+from common.errors import UserError
 from common.grid import Cell, GridMap
 from common.params import Params
 from sim.episode import run_episode
@@ -101,6 +102,10 @@ def run_scenario(
     """Run every variant on ``sims`` episodes; returns (per-episode rows, summary)."""
     uninformed = run_episode(grid, params, method("uninformed"))
     c_max = uninformed.cost
+    if not c_max > 0:  # before the episodes: r_cost = C / C_max would be undefined
+        raise UserError(f"C_max, the Uninformed cost, is {c_max:g}: r_cost (Eq. time_ratio) "
+                        "is undefined; the Uninformed path costs nothing (a = 0 on cells of "
+                        "value 0?)")
     c_opt = full_knowledge_cost(grid, params)
     tasks = []
     for i in range(sims):
@@ -123,6 +128,7 @@ def full_knowledge_cost(grid: GridMap, params: Params) -> float:
 
 def _map(tasks, grid, params, workers, progress) -> list[dict]:
     out: list[dict] = []
+    workers = min(workers, len(tasks))  # no idle processes
     if workers <= 1:
         _init_worker(grid.values, grid.source, params)
         for k, task in enumerate(tasks):
@@ -201,7 +207,8 @@ def markdown_table(summary: dict) -> str:
     sep = "|---|" + "---|" * len(labels)
     lines = [head, sep]
     for key, name in (("r_cost", "r_cost"), ("r_bits", "r_bits")):
-        cells = [f"{m[lab][key]:.2f} ± {m[lab][key + '_ci95']:.2f}" for lab in labels]
+        cells = [f"{m[lab][key]:.2f} ± {m[lab][key + '_ci95']:.2f}" if summary["sims"] > 1
+                 else f"{m[lab][key]:.2f} (one episode: no interval)" for lab in labels]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines.append("| success | " + " | ".join(f"{m[lab]['success_rate']:.0%}" for lab in labels)
                  + " |")

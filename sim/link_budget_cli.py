@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from common.errors import UserError
@@ -15,8 +16,10 @@ def _rates(text: str) -> list[float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected rates like 2,4,8 (kbit/s), got {text!r}"
                                          ) from None
-    if not rates or min(rates) <= 0:
-        raise argparse.ArgumentTypeError(f"rates must be > 0 kbit/s, got {text!r}")
+    if not rates or not all(math.isfinite(r) and r > 0 for r in rates):
+        raise argparse.ArgumentTypeError(f"rates must be finite and > 0 kbit/s, got {text!r}")
+    if len(set(rates)) != len(rates):
+        raise argparse.ArgumentTypeError(f"rates must be distinct, got {text!r}")
     return [int(r) if r.is_integer() else r for r in rates]
 
 
@@ -42,8 +45,8 @@ def run_link_budget_cmd(args: argparse.Namespace) -> int:
     from sim.link_budget import LinkSetup, run_link_budget, write_outputs
 
     for name in ("round_s", "deadline_s", "max_delay_s", "burst_s"):
-        if not getattr(args, name) > 0:
-            raise UserError(f"--{name.replace('_', '-')} must be > 0 s")
+        if not (math.isfinite(getattr(args, name)) and getattr(args, name) > 0):
+            raise UserError(f"--{name.replace('_', '-')} must be a finite number > 0 (s)")
     grid, params = resolve_mission(args)
     setup = LinkSetup(None, round_s=args.round_s, deadline_s=args.deadline_s,
                       max_delay_s=args.max_delay_s, burst_s=args.burst_s)

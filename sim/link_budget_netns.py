@@ -16,6 +16,7 @@ than the bus model's ``burst_s x rate``. Needs root (NetnsUnavailableError other
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -86,15 +87,16 @@ def netns_episode(grid: GridMap, params: Params, starts: Sequence[Cell],
     spec = LinkSpec() if setup.rate_kbps is None else LinkSpec(
         rate_kbit=float(setup.rate_kbps), queue_ms=1000 * setup.max_delay_s)
     hosts = ("actor", *(f"s{i}" for i in range(1, len(starts) + 1)))
-    with tempfile.TemporaryDirectory(prefix="tde-lb-") as tmp:
-        d = Path(tmp)
-        np.save(d / "map.npy", np.asarray(grid.values))
-        (d / "mission.toml").write_text(mission_toml(d / "map.npy", params, starts,
-                                                     setup.deadline_s))
-        links = {h: spec for h in hosts[1:]}
-        with EmulatedNetwork("tdelb", hosts=hosts, links=links) as net:
-            (d / "sensor.json5").write_text(sensor_json5(net.address("actor")))
-            return _run(net, d, len(starts))
+    d = Path(tempfile.mkdtemp(prefix="tde-lb-"))  # kept if the episode fails: its logs
+    np.save(d / "map.npy", np.asarray(grid.values))
+    (d / "mission.toml").write_text(mission_toml(d / "map.npy", params, starts,
+                                                 setup.deadline_s))
+    links = {h: spec for h in hosts[1:]}
+    with EmulatedNetwork("tdelb", hosts=hosts, links=links) as net:
+        (d / "sensor.json5").write_text(sensor_json5(net.address("actor")))
+        episode = _run(net, d, len(starts))
+    shutil.rmtree(d, ignore_errors=True)
+    return episode
 
 
 def _run(net, d: Path, n: int) -> LinkEpisode:
@@ -116,12 +118,18 @@ def _run(net, d: Path, n: int) -> LinkEpisode:
                     cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=slog))
         try:
             out, _ = actor.communicate(timeout=600)
+            if actor.returncode != 0:  # say so now: the Sensors would wait for it in vain
+                raise NetnsEpisodeError(f"tde actor failed (logs kept in {d}): "
+                                        + (d / "actor.log").read_text()[-2000:])
             for s in sensors:
                 s.wait(timeout=30)
         except subprocess.TimeoutExpired as e:
-            raise NetnsEpisodeError(f"--netns episode timed out; see {d}") from e
-    if actor.returncode != 0:
-        raise NetnsEpisodeError("tde actor failed: " + (d / "actor.log").read_text()[-2000:])
+            raise NetnsEpisodeError(f"--netns episode timed out (logs kept in {d})") from e
+        finally:
+            for proc in (actor, *sensors):
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
     s = json.loads(out.decode().strip().splitlines()[-1])
     sent = offered = 0
     for i in range(1, n + 1):

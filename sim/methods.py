@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.grid import Cell
+from common.grid import Cell, MapError
 
 SQUARE_SIDE = 15
 SENSOR_START_RADIUS = 16
@@ -68,6 +68,8 @@ METHOD_NAMES = ("uninformed", "tde", "greedy", "tde-single", "as", "fi")
 def valid_sensor_cells(shape: tuple[int, int], view: int) -> np.ndarray:
     """All cells where a Sensor's view fits on the map, as an (n, 2) array, row-major."""
     r = view // 2
+    if min(shape) < view:
+        return np.zeros((0, 2), dtype=np.int64)
     rows, cols = np.mgrid[r:shape[0] - r, r:shape[1] - r]
     return np.stack([rows.ravel(), cols.ravel()], axis=1)
 
@@ -78,6 +80,11 @@ def draw_sensor_starts(
 ) -> list[Cell]:
     """``n`` distinct Sensor start cells, uniform over valid cells within ``radius`` of ``near``."""
     cells = valid_sensor_cells(shape, view)
+    if len(cells) < n:
+        raise MapError(f"{n} Sensors need {n} distinct cells where a {view}x{view} view fits; "
+                       f"a {shape[0]}x{shape[1]} map has {len(cells)}")
+    if n == 0:
+        return []
     close = cells[np.maximum(abs(cells[:, 0] - near[0]), abs(cells[:, 1] - near[1])) <= radius]
     if len(close) < n:
         close = cells

@@ -77,4 +77,74 @@ def test_experiment_outputs_and_worker_independence(tmp_path, boston_path) -> No
     assert csv1 == (tmp_path / "w2" / "episodes.csv").read_text()
     assert len(csv1.strip().splitlines()) == 1 + 3 * 2
     assert "r_cost" in (tmp_path / "w1" / "table.md").read_text()
+    cfg = json.loads((tmp_path / "w1" / "config.json").read_text())
+    assert cfg["command"][:3] == ["tde", "experiment", "scenario2"] and "--set" in cfg["command"]
+    assert (cfg["seed"], cfg["sims"], cfg["params"]["T"], cfg["map_shape"]) == (5, 2, 6, [32, 32])
+    assert cfg["params"]["start"] == [4, 6]
     assert (tmp_path / "w1" / "ratios.png").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--seed", "-1"], "--seed"),
+        (["--snapshot=-1", "--out", "OUT"], "--snapshot"),
+        (["--snapshot", "3"], "--out"),
+        (["--set", "n_a=2"], "n_a = 2"),
+        (["--set", "sensor_view=5"], "sensor_view = 5"),
+        (["--method", "fi", "--sensors", "3"], "one Sensor"),
+        (["--sensors", "2", "--sensor-starts", "10,10;12,12;14,14"], "--sensor-starts"),
+        (["--method", "uninformed", "--sensors", "2"], "no Sensors"),
+        (["--map-size", "5000"], "cells a map may have"),
+    ],
+)
+def test_bad_flags_fail_before_any_work(capsys, tmp_path, args, needle) -> None:
+    args = [str(tmp_path / "o") if a == "OUT" else a for a in args]
+    try:
+        code = main(["sim", *args])
+    except SystemExit as e:  # argparse's own refusals
+        code = e.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+    assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_an_unusable_out_folder_fails_before_the_episodes(capsys, tmp_path) -> None:
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    for cmd in (["sim"], ["experiment", "scenario2", "--sims", "1", "--workers", "1"]):
+        assert main([*cmd, "--out", str(blocker / "sub")]) == 2
+        assert "--out" in capsys.readouterr().err
+    assert main(["experiment", "scenario2", "--sims", "1", "--out", str(blocker)]) == 2
+    assert f"--out {blocker}: cannot create the folder" in capsys.readouterr().err
+
+
+def test_a_map_too_small_for_the_sensors_is_refused(capsys, tmp_path) -> None:
+    import numpy as np
+
+    np.save(tmp_path / "free.npy", np.zeros((16, 16)))
+    small = ["--map", str(tmp_path / "free.npy"), "--map-size", "7", "--start", "0,0",
+             "--goal", "6,6"]
+    assert main(["sim", *small]) == 2
+    assert "3 Sensors need 3 distinct cells" in capsys.readouterr().err
+    assert main(["sim", *small, "--method", "uninformed", "--json"]) == 0  # no Sensors: fine
+    assert json.loads(capsys.readouterr().out)["reached_goal"] is True
+
+
+def test_a_zero_uninformed_cost_is_refused_before_the_episodes(capsys, tmp_path) -> None:
+    import numpy as np
+
+    np.save(tmp_path / "free.npy", np.zeros((16, 16)))
+    assert main(["experiment", "scenario2", "--map", str(tmp_path / "free.npy"), "--start",
+                 "1,1", "--goal", "14,14", "--set", "a=0", "--sims", "1", "--workers", "1",
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "C_max" in capsys.readouterr().err
+    assert not (tmp_path / "o" / "episodes.csv").exists()
+
+
+def test_start_equal_to_goal_writes_its_one_snapshot(tmp_path) -> None:
+    assert main(["sim", "--start", "6,29", "--goal", "6,29", "--out", str(tmp_path)]) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["steps"] == 0 and s["actor_path"] == [[6, 29]]
+    assert sorted(p.name for p in tmp_path.glob("snapshot_*.png")) == ["snapshot_t0.png"]

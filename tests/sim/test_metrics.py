@@ -63,3 +63,13 @@ def test_r_cost_floor_is_the_best_true_map_path_over_c_max() -> None:
     # as the Actor's own C would: a + 3 (0.501 + 0.025) + a = 1.628
     walled = GridMap(np.array([[0.0, 1.0, 0.0]]))
     assert full_knowledge_cost(walled, params) == pytest.approx(0.05 + 3 * 0.526)
+
+
+def test_a_one_episode_table_says_it_has_no_interval() -> None:
+    from sim.experiments import markdown_table
+
+    row = {"r_cost": 0.5, "r_cost_ci95": 0.0, "r_bits": 1.0, "r_bits_ci95": 0.0,
+           "success_rate": 1.0}
+    one = markdown_table({"sims": 1, "methods": {"A": row}})
+    assert "0.50 (one episode: no interval)" in one and "±" not in one
+    assert "0.50 ± 0.00" in markdown_table({"sims": 2, "methods": {"A": row}})

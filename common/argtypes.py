@@ -1,0 +1,38 @@
+"""argparse types for counts and seeds: a bad value is an argparse error (exit 2, one line
+naming the flag), never a traceback later in the run."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+
+def _int(text: str, least: int, what: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if value < least:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+    return value
+
+
+def nonneg_int(text: str) -> int:
+    """An integer >= 0 (seeds, indices)."""
+    return _int(text, 0, "an integer >= 0")
+
+
+def pos_int(text: str) -> int:
+    """An integer >= 1 (counts: episodes, repeats, workers)."""
+    return _int(text, 1, "an integer >= 1")
+
+
+def pos_float(text: str) -> float:
+    """A finite number > 0 (durations in seconds, rates)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
