@@ -7,7 +7,7 @@ import json
 import math
 import sys
 
-from common.errors import UserError
+from common.argtypes import pos_float
 
 
 def _rates(text: str) -> list[float]:
@@ -30,13 +30,13 @@ def add_arguments(e: argparse.ArgumentParser) -> None:
                    help="Sensor uplink rates, kbit/s (default 2,4,8,16,64)")
     g.add_argument("--netns", action="store_true",
                    help="real tbf-shaped links in network namespaces (root; slow)")
-    g.add_argument("--round-s", type=float, default=0.1,
+    g.add_argument("--round-s", type=pos_float, default=0.1,
                    help="bus model: seconds per round (default 0.1)")
-    g.add_argument("--deadline-s", type=float, default=0.1,
+    g.add_argument("--deadline-s", type=pos_float, default=0.1,
                    help="a payload later than this after the plan is late (default 0.1 s)")
-    g.add_argument("--max-delay-s", type=float, default=0.2,
+    g.add_argument("--max-delay-s", type=pos_float, default=0.2,
                    help="bus model: a payload queued longer is dropped (default 0.2 s)")
-    g.add_argument("--burst-s", type=float, default=0.1,
+    g.add_argument("--burst-s", type=pos_float, default=0.1,
                    help="bus model: token bucket = rate x this (default 0.1 s)")
 
 
@@ -44,9 +44,6 @@ def run_link_budget_cmd(args: argparse.Namespace) -> int:
     from sim.cli import resolve_mission
     from sim.link_budget import LinkSetup, run_link_budget, write_outputs
 
-    for name in ("round_s", "deadline_s", "max_delay_s", "burst_s"):
-        if not (math.isfinite(getattr(args, name)) and getattr(args, name) > 0):
-            raise UserError(f"--{name.replace('_', '-')} must be a finite number > 0 (s)")
     grid, params = resolve_mission(args)
     setup = LinkSetup(None, round_s=args.round_s, deadline_s=args.deadline_s,
                       max_delay_s=args.max_delay_s, burst_s=args.burst_s)

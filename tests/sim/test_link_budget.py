@@ -125,3 +125,16 @@ def test_netns_smoke_one_sim_one_rate(tmp_path, capsys) -> None:
     assert s["model"] == "netns" and r["rate_kbps"] == 8
     assert r["on_time_payloads"] + r["late_payloads"] + r["dropped_payloads"] == 3 * 7
     assert s["unlimited"]["late_payloads"] == 0 and s["unlimited"]["r_bits"] == 1.0
+
+
+@pytest.mark.parametrize(("flag", "value", "needle"), [
+    ("--rates", "nan", "finite and > 0"), ("--rates", "inf", "finite and > 0"),
+    ("--rates", "2,2", "distinct"), ("--round-s", "inf", "finite number > 0"),
+    ("--deadline-s", "0", "finite number > 0"),
+])
+def test_bad_link_budget_flags_are_refused_by_the_parser(capsys, flag, value, needle) -> None:
+    from common.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["experiment", "link-budget", f"{flag}={value}"])
+    assert e.value.code == 2 and needle in capsys.readouterr().err
