@@ -190,12 +190,35 @@ def run_experiment(args: argparse.Namespace) -> int:
             print(f"{args.scenario}: {done}/{total} episode runs", file=sys.stderr, flush=True)
             step["next"] = done + max(1, total // 20)
 
-    rows, summary = run_scenario(scenario, grid, params, sims=args.sims, seed=args.seed,
-                                 workers=args.workers, progress=progress)
-    bar.close()
-    summary.update(seed=args.seed, map=grid.source)
     out = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    partial = out / "runs.partial.csv"  # every finished run at once: Ctrl-C loses none
+    kept = 0
+    with partial.open("w", newline="") as f:
+        writer = None
+
+        def keep(row: dict) -> None:
+            nonlocal writer, kept
+            if writer is None:
+                writer = csv.DictWriter(f, fieldnames=list(row))
+                writer.writeheader()
+            writer.writerow(row)
+            f.flush()
+            kept += 1
+
+        try:
+            rows, summary = run_scenario(scenario, grid, params, sims=args.sims, seed=args.seed,
+                                         workers=args.workers, progress=progress, on_run=keep)
+        except BaseException as e:
+            bar.close()
+            if not kept:
+                partial.unlink()
+            elif isinstance(e, KeyboardInterrupt):
+                print(f"interrupted: the {kept} finished episode runs are in {partial}",
+                      file=sys.stderr)
+            raise
+    bar.close()
+    partial.unlink()
+    summary.update(seed=args.seed, map=grid.source)
     with (out / "episodes.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()

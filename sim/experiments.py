@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import signal
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -75,6 +76,12 @@ def _init_worker(values: np.ndarray, source: str, params: Params) -> None:
     _WORKER["params"] = params
 
 
+def _init_pool_worker(values: np.ndarray, source: str, params: Params) -> None:
+    """A pool worker leaves Ctrl-C to the parent, which stops the pool (no worker tracebacks)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _init_worker(values, source, params)
+
+
 def _run_task(task: tuple) -> dict:
     variant, direction, i, starts = task
     grid, params = _WORKER["grid"], _WORKER["params"]
@@ -98,8 +105,10 @@ def run_scenario(
     seed: int,
     workers: int = 1,
     progress: Callable[[int, int], None] | None = None,
+    on_run: Callable[[dict], None] | None = None,
 ) -> tuple[list[dict], dict]:
-    """Run every variant on ``sims`` episodes; returns (per-episode rows, summary)."""
+    """Run every variant on ``sims`` episodes; returns (per-episode rows, summary).
+    ``on_run`` gets each episode run's raw row as it ends (one per square direction)."""
     uninformed = run_episode(grid, params, method("uninformed"))
     c_max = uninformed.cost
     if not c_max > 0:  # before the episodes: r_cost = C / C_max would be undefined
@@ -112,7 +121,7 @@ def run_scenario(
         starts = episode_starts(seed, i, scenario.n_sensors, grid, params)
         for v in scenario.variants:
             tasks.extend((v, d, i, starts) for d in v.directions)
-    raw = _map(tasks, grid, params, workers, progress)
+    raw = _map(tasks, grid, params, workers, progress, on_run)
     rows = _merge_directions(raw, scenario, sims)
     return rows, summarise(rows, scenario, c_max, uninformed.reached_goal, c_opt=c_opt)
 
@@ -126,21 +135,25 @@ def full_knowledge_cost(grid: GridMap, params: Params) -> float:
     return float(best.cost)
 
 
-def _map(tasks, grid, params, workers, progress) -> list[dict]:
+def _map(tasks, grid, params, workers, progress, on_run=None) -> list[dict]:
     out: list[dict] = []
     workers = min(workers, len(tasks))  # no idle processes
     if workers <= 1:
         _init_worker(grid.values, grid.source, params)
         for k, task in enumerate(tasks):
             out.append(_run_task(task))
+            if on_run:
+                on_run(out[-1])
             if progress:
                 progress(k + 1, len(tasks))
         return out
     ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(workers, initializer=_init_worker,
+    with ctx.Pool(workers, initializer=_init_pool_worker,
                   initargs=(np.asarray(grid.values), grid.source, params)) as pool:
         for k, row in enumerate(pool.imap_unordered(_run_task, tasks)):
             out.append(row)
+            if on_run:
+                on_run(row)
             if progress:
                 progress(k + 1, len(tasks))
     return out

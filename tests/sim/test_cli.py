@@ -148,3 +148,38 @@ def test_start_equal_to_goal_writes_its_one_snapshot(tmp_path) -> None:
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["steps"] == 0 and s["actor_path"] == [[6, 29]]
     assert sorted(p.name for p in tmp_path.glob("snapshot_*.png")) == ["snapshot_t0.png"]
+
+
+def test_ctrl_c_keeps_the_finished_runs_and_leaves_no_worker_behind(tmp_path, boston_path):
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "o"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "common.cli", "experiment", "scenario2", "--sims", "40",
+         "--workers", "2", "--map", str(boston_path), "--map-size", "32", "--start",
+         BOSTON_START, "--goal", BOSTON_GOAL, "--set", "T=6", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    partial = out / "runs.partial.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (
+            partial.exists() and len(partial.read_text().splitlines()) >= 3):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C reaches the whole group
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    kept = int(err.split("interrupted: the ")[1].split()[0])
+    lines = partial.read_text().splitlines()
+    assert kept >= 2 and len(lines) == 1 + kept and lines[0].startswith("method,direction,sim")
+    assert not (out / "episodes.csv").exists()
+    gone = time.monotonic() + 10  # the group empties once init has reaped the workers
+    while time.monotonic() < gone:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.2)
+    else:
+        pytest.fail("a worker of the interrupted experiment is still running")
