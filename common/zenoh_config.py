@@ -205,7 +205,7 @@ def load_file(path: str | Path) -> zenoh.Config:
     try:
         return zenoh.Config.from_file(str(p))
     except zenoh.ZError as e:
-        raise ZenohConfigError(f"{p}: invalid zenoh config: {_clean(e)}") from e
+        raise ZenohConfigError(f"{p}: invalid zenoh config: {_clean(e, locate=True)}") from e
 
 
 def apply(config: zenoh.Config, values: Mapping[str, Any], *, origin: str = "zenoh config") -> None:
@@ -286,6 +286,19 @@ def tcp_endpoint(port: int, host: str = "127.0.0.1") -> str:
     return f"tcp/{host}:{port}"
 
 
-def _clean(err: BaseException) -> str:
-    """Zenoh's error text without the Rust source location."""
-    return re.sub(r"\s+at /\S+\.rs:\d+\.?", "", str(err)).strip()
+def _clean(err: BaseException, *, locate: bool = False) -> str:
+    """Zenoh's error text without the Rust source location (and without the debug dump
+    of a json5 error around its message)."""
+    text = re.sub(r"\s+at /\S+\.rs:\d+\.?", "", str(err)).strip()
+
+    def plain(m: re.Match) -> str:
+        where = f" (line {m.group(2)}, column {m.group(3)})" if locate and m.group(2) else ""
+        return m.group(1) + where  # a location only means something in a file
+
+    return _DEBUG_MESSAGE.sub(plain, text)
+
+
+# serde's debug form of an error, e.g. Json5Err(Message { msg: "...", location: Some(...) })
+_DEBUG_MESSAGE = re.compile(
+    r'(?:Json5Err\()?Message \{ msg: "(.*?)", location: '
+    r"(?:Some\(Location \{ line: (\d+), column: (\d+) \}\)|None) \}\)?", re.S)

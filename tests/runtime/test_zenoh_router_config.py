@@ -303,6 +303,8 @@ def test_link_budget_settings_name_the_right_zenoh_keys() -> None:
         (lambda p: ZenohSettings(connect=("tcp/127.0.0.1",)), "not tcp/HOST:PORT"),
         (lambda p: ZenohSettings(connect=("tcp/127.0.0.1:99999",)), "port 0-65535"),
         (lambda p: ZenohSettings(listen=("udp/:7447",)), "not udp/HOST:PORT"),
+        (lambda p: make_config(ZenohSettings(connect=("garbage",))),
+         r"'connect/endpoints' = \['garbage'\]: Endpoints must be of the form <protocol>"),
     ],
 )
 def test_bad_configs_raise_typed_errors_naming_the_culprit(tmp_path, make, needle) -> None:
@@ -310,6 +312,7 @@ def test_bad_configs_raise_typed_errors_naming_the_culprit(tmp_path, make, needl
         make(tmp_path)
     assert isinstance(e.value, TdeError)
     assert " at /" not in str(e.value)  # no Rust source locations in messages
+    assert "Json5Err" not in str(e.value) and "location:" not in str(e.value)
 
 
 @pytest.mark.parametrize("endpoint", ["tcp/192.168.1.10:7447", "tcp/0.0.0.0:0", "tcp/[::1]:7447",
