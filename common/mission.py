@@ -9,7 +9,7 @@ talking. Every fault raises :class:`MissionError` naming the file, the table
 and the field. The format, field by field: docs/runtime.md ("The mission
 file") and the annotated example deploy/mission.toml.
 
-Tables: ``[mission]`` (method, direction, seed, sensors, map, map_size,
+Tables: ``[mission]`` (method, direction, seed, sensors, map, map_size, map_unknown,
 round_deadline_s, join_timeout_s, actor_lost_s, inbox_capacity),
 ``[params]``, ``[network]`` (actor_listen, sensor_connect, lease_ms),
 ``[link]`` (rate_bps + burst_bits, bits_per_round, max_delay_s,
@@ -108,6 +108,7 @@ class Mission:
     link: LinkConfig = field(default_factory=LinkConfig)
     map: str = "default"
     map_size: tuple[int, int] | None = None
+    map_unknown: float = 0.5  # value of a ROS map's unknown cells
     params: Params = field(default_factory=Params)
     round_deadline_s: float = 5.0
     join_timeout_s: float = 60.0
@@ -153,7 +154,7 @@ class Mission:
             return resample(grid, self.map_size) if self.map_size else grid
         path = Path(self.map)
         path = path if path.is_absolute() else self.base_dir / path
-        return load_map(path, size=self.map_size)
+        return load_map(path, size=self.map_size, unknown=self.map_unknown)
 
     def sensor_starts(self) -> dict[int, Cell]:
         """Each Sensor's start: its [[sensor]] start, else the one `tde sim --seed` draws."""
@@ -227,7 +228,8 @@ class Mission:
 
 
 # ------------------------------------------------------------------ loading
-_MISSION_KEYS = {"method", "direction", "seed", "sensors", "map", "map_size", "round_deadline_s",
+_MISSION_KEYS = {"method", "direction", "seed", "sensors", "map", "map_size", "map_unknown",
+                 "round_deadline_s",
                  "join_timeout_s", "actor_lost_s", "inbox_capacity"}
 _TOP_KEYS = {"mission", "params", "network", "link", "sensor", "vehicles"}
 
@@ -256,6 +258,7 @@ def mission_from_mapping(
         "n_sensors": r.integer("sensors", None, lo=0, hi=MAX_SENSORS),
         "map": r.string("map", "default"),
         "map_size": r.size("map_size"),
+        "map_unknown": r.number("map_unknown", 0.5, positive=False),
         "round_deadline_s": r.number("round_deadline_s", 5.0, positive=True),
         "join_timeout_s": r.number("join_timeout_s", 60.0, positive=True),
         "actor_lost_s": r.number("actor_lost_s", 10.0, positive=True),
@@ -353,6 +356,8 @@ def _check_mission(m: Mission) -> None:
         raise fail(f"[mission] field 'method' must be one of {METHODS}, got {m.method!r}")
     if not isinstance(m.seed, int) or isinstance(m.seed, bool) or m.seed < 0:
         raise fail(f"[mission] field 'seed' must be an integer >= 0, got {m.seed!r}")
+    if not 0.0 <= m.map_unknown <= 1.0:
+        raise fail(f"[mission] field 'map_unknown' must lie in [0, 1], got {m.map_unknown!r}")
     n = m.sensor_count
     if m.n_sensors is not None and not 0 <= m.n_sensors <= MAX_SENSORS:
         raise fail(f"[mission] field 'sensors' must lie in 0..{MAX_SENSORS}, got {m.n_sensors}")

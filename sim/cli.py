@@ -21,6 +21,9 @@ def add_map_arguments(p: argparse.ArgumentParser) -> None:
                    " default: the built-in 64 x 64 Jacksboro terrain map")
     p.add_argument("--map-size", type=_size, metavar="H[xW]",
                    help="resample the map to this size by block means")
+    p.add_argument("--map-unknown", type=_unit, default=0.5, metavar="V",
+                   help="value of a ROS map's unknown cells, in [0, 1] (default 0.5: "
+                   "traversable; 1: a wall)")
     p.add_argument("--start", type=_cell, metavar="R,C", help="Actor start (row,col)")
     p.add_argument("--goal", type=_cell, metavar="R,C", help="Actor goal (row,col)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -46,7 +49,8 @@ def resolve_mission(args: argparse.Namespace) -> tuple[GridMap, Params]:
         merged = {**{k: getattr(params, k) for k in params.__dataclass_fields__}, **overrides}
         merged = {k: list(v) if isinstance(v, tuple) else v for k, v in merged.items()}
         params = Params.from_mapping(merged, source="command line")
-    grid = load_map(args.map, size=args.map_size) if args.map else default_map()
+    grid = (load_map(args.map, size=args.map_size, unknown=args.map_unknown) if args.map
+            else default_map())
     if args.map_size and not args.map:
         from common.maps import resample
 
@@ -288,6 +292,16 @@ def _ints(text: str) -> list[int]:
     if not values or min(values) < 0:
         raise argparse.ArgumentTypeError(f"expected rounds >= 0 like 8,61, got {text!r}")
     return values
+
+
+def _unit(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0:  # also NaN
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
+    return value
 
 
 def _size(text: str) -> tuple[int, int]:

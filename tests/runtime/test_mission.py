@@ -209,3 +209,18 @@ def test_fewer_sensors_on_the_command_line_drop_the_extra_entries() -> None:
     m = load_mission(ROOT / "deploy" / "mission.toml").override(sensors=2)
     assert m.sensor_ids == [1, 2] and 3 not in m.sensor_entries
     assert load_mission(ROOT / "deploy" / "mission.toml").link_of(3).rate_bps == 9600
+
+
+def test_map_unknown_sets_the_value_of_a_ros_maps_unknown_cells(tmp_path) -> None:
+    shared = Path(__file__).resolve().parents[2].parent / "shared" / "maps" / "turtlebot3_world"
+    if not (shared / "map.yaml").exists():
+        pytest.skip(f"the shared real maps folder is not on this machine: {shared}")
+    text = f"[mission]\nmap = '{shared / 'map.yaml'}'\n"
+    default = load_mission(write(tmp_path, text)).grid.values
+    wall = load_mission(write(tmp_path, text + "map_unknown = 1.0\n")).grid.values
+    unknown = default == 0.5
+    assert unknown.sum() > 1000  # the unmapped area around the room
+    np.testing.assert_array_equal(wall[unknown], 1.0)
+    np.testing.assert_array_equal(wall[~unknown], default[~unknown])
+    with pytest.raises(MissionError, match="'map_unknown' must lie in"):
+        load_mission(write(tmp_path, text + "map_unknown = 1.5\n"))

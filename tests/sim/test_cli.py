@@ -183,3 +183,19 @@ def test_ctrl_c_keeps_the_finished_runs_and_leaves_no_worker_behind(tmp_path, bo
         time.sleep(0.2)
     else:
         pytest.fail("a worker of the interrupted experiment is still running")
+
+
+def test_map_unknown_makes_a_ros_maps_unmapped_area_a_wall(capsys, tmp_path) -> None:
+    from pathlib import Path
+
+    yaml = Path(__file__).resolve().parents[2].parent / "shared" / "maps" / "turtlebot3_world"
+    if not (yaml / "map.yaml").exists():
+        pytest.skip(f"the shared real maps folder is not on this machine: {yaml}")
+    # the paper's start and goal lie in the TurtleBot map's unmapped (unknown) area
+    args = ["sim", "--map", str(yaml / "map.yaml"), "--map-size", "64", "--method", "uninformed"]
+    assert main(args) == 0
+    capsys.readouterr()
+    assert main([*args, "--map-unknown", "1"]) == 2
+    assert "start (6, 29) is blocked" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*args, "--map-unknown", "nan"])
