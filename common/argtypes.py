@@ -1,10 +1,15 @@
-"""argparse types for counts and seeds: a bad value is an argparse error (exit 2, one line
-naming the flag), never a traceback later in the run."""
+"""Command-line checks: argparse types for counts and seeds (a bad value is an argparse
+error, exit 2, one line naming the flag, never a traceback later in the run) and the
+output folder, created before any work."""
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
+from pathlib import Path
+
+from common.errors import UserError
 
 
 def _int(text: str, least: int, what: str) -> int:
@@ -36,3 +41,17 @@ def pos_float(text: str) -> float:
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
     return value
+
+
+def make_out_dir(path: Path, flag: str = "--out") -> Path:
+    """Create the output folder ``path`` now and check it is writable: a bad path then
+    fails before the run, instead of losing a finished run's results at the end."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"{flag} {path}: cannot create the folder: {e.strerror or e}") from None
+    if not path.is_dir():
+        raise UserError(f"{flag} {path}: exists and is not a folder")
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise UserError(f"{flag} {path}: the folder is not writable")
+    return path

@@ -28,6 +28,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from common.argtypes import make_out_dir
 from common.errors import TdeError
 from common.lifecycle import RateLimit, install_stop, setup_logging
 
@@ -155,14 +156,6 @@ def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
     return bus, framing, list(endpoints)
 
 
-def _check_out_dir(path: Path, flag: str) -> None:
-    """Create the output folder now, so a bad path fails before the mission, not after."""
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise TdeError(f"{flag} {path}: cannot create the folder: {e}") from None
-
-
 def _line(args: argparse.Namespace, text: str) -> None:
     if args.ready_lines:
         print(text, flush=True)
@@ -175,7 +168,7 @@ def run_actor_cmd(args: argparse.Namespace) -> int:
     setup_logging(args, "actor")
     mission = load_cli_mission(args)
     if args.out:
-        _check_out_dir(args.out, "--out")
+        make_out_dir(args.out)
     plog = recovered = contents = None
     if args.log is not None:
         from actor.replay import fault_wrapped, open_payload_log
@@ -276,7 +269,7 @@ def run_sensor_cmd(args: argparse.Namespace) -> int:
     setup_logging(args, f"sensor{args.id}")
     mission = load_cli_mission(args)
     if args.stats:
-        _check_out_dir(args.stats.parent, "--stats")
+        make_out_dir(args.stats.parent, "--stats")
     if args.id not in mission.sensor_ids:
         raise TdeError(f"--id {args.id}: this mission has Sensors {mission.sensor_ids}")
     p = mission.run_params()

@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from common.argtypes import nonneg_int, pos_int
+from common.argtypes import make_out_dir, nonneg_int, pos_int
 from common.errors import UserError
 from common.grid import Cell, GridMap
 from common.params import Params, load_params
@@ -62,23 +62,8 @@ def resolve_mission(args: argparse.Namespace) -> tuple[GridMap, Params]:
 
     check_codebook_fits(params, default_codebook())  # not in every Sensor's every round
     if getattr(args, "out", None) is not None:
-        check_out_dir(args.out)
+        make_out_dir(args.out)
     return grid, params
-
-
-def check_out_dir(out: Path) -> None:
-    """``--out`` must be a folder we can create and write: checked before the run, so a
-    long experiment never ends in an error that loses its results."""
-    import os
-
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UserError(f"--out {out}: cannot create the folder: {e.strerror or e}") from None
-    if not out.is_dir():
-        raise UserError(f"--out {out}: exists and is not a folder")
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise UserError(f"--out {out}: the folder is not writable")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

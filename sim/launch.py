@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from common.argtypes import make_out_dir
 from common.errors import TdeError, UserError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -284,10 +285,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.timeout > 0:  # also refuses nan
         raise UserError("--timeout must be > 0 seconds")
     workdir = args.out or Path(tempfile.mkdtemp(prefix="tde-launch-"))
-    try:
-        workdir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UserError(f"--out {workdir}: cannot create the folder: {e}") from None
+    make_out_dir(workdir)
     actor_args = ["--out", str(workdir)]
     if args.out:
         actor_args += ["--figures"]
