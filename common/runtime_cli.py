@@ -156,6 +156,23 @@ def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
     return bus, framing, list(endpoints)
 
 
+def _vehicle_key(args: argparse.Namespace) -> bytes | None:
+    """The ``--vehicle-signing-key-file`` key (a TdeError naming the file if unusable)."""
+    if args.vehicle_signing_key_file is None:
+        return None
+    from sim.vehicle.config import signing_key_from_text
+
+    path = args.vehicle_signing_key_file
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise TdeError(f"--vehicle-signing-key-file {path}: cannot read the key: {e}") from None
+    try:
+        return signing_key_from_text(text)
+    except TdeError as e:
+        raise TdeError(f"--vehicle-signing-key-file {path}: {e}") from None
+
+
 def _line(args: argparse.Namespace, text: str) -> None:
     if args.ready_lines:
         print(text, flush=True)
@@ -270,6 +287,9 @@ def run_sensor_cmd(args: argparse.Namespace) -> int:
     mission = load_cli_mission(args)
     if args.stats:
         make_out_dir(args.stats.parent, "--stats")
+    if args.vehicle_signing_key_file is not None and not args.vehicle:
+        raise TdeError("--vehicle-signing-key-file is the key of a --vehicle: give --vehicle too")
+    vehicle_key = _vehicle_key(args)
     if args.id not in mission.sensor_ids:
         raise TdeError(f"--id {args.id}: this mission has Sensors {mission.sensor_ids}")
     p = mission.run_params()
@@ -286,7 +306,8 @@ def run_sensor_cmd(args: argparse.Namespace) -> int:
     stop = install_stop(args)
     vehicle = None
     if args.vehicle:
-        vehicle, body = fly_vehicle(args.vehicle, mission, args.id, world, start)
+        vehicle, body = fly_vehicle(args.vehicle, mission, args.id, world, start,
+                                    signing_key=vehicle_key)
     else:
         body = SimulatedBody(world, start)
     try:
@@ -365,6 +386,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--vehicle",
         metavar="ENDPOINT",
         help="fly a MAVLink vehicle at this pymavlink endpoint (udpout:HOST:PORT)",
+    )
+    s.add_argument(
+        "--vehicle-signing-key-file",
+        type=Path,
+        metavar="PATH",
+        help="MAVLink 2 signing key of that vehicle (64 hex digits or a passphrase, as "
+        "tde vehicle --signing-key-file)",
     )
     s.add_argument("--stats", type=Path, help="write the Sensor's report (JSON) here on exit")
     s.set_defaults(func=run_sensor_cmd)

@@ -173,8 +173,9 @@ class VehicleBody:
 
 
 def fly_vehicle(endpoint: str, mission: Mission, sensor_id: int, world: World,
-                start: Cell) -> tuple[Any, VehicleBody]:
-    """Connect to the Sensor's vehicle (home = its start cell), take off, wrap it as a body.
+                start: Cell, *, signing_key: bytes | None = None) -> tuple[Any, VehicleBody]:
+    """Connect to the Sensor's vehicle (home = its start cell), take off, wrap it as a body;
+    ``signing_key`` (32 bytes) signs every MAVLink 2 message to a vehicle that needs it.
 
     Returns the connected :class:`~sensor.vehicle_link.VehicleLink` (land it with
     :func:`land_vehicle`) and the body; raises a TdeError if the vehicle cannot fly.
@@ -185,7 +186,7 @@ def fly_vehicle(endpoint: str, mission: Mission, sensor_id: int, world: World,
     v = mission.vehicles
     geo = GeoFrame(map_shape=mission.grid.shape, home_cell=start, cell_size_m=v.cell_size_m)
     link = VehicleLink(endpoint, sysid=sensor_id, geo=geo, lockstep=v.lockstep,
-                       lockstep_step_s=v.lockstep_step_s)
+                       lockstep_step_s=v.lockstep_step_s, signing_key=signing_key)
     link.connect()
     try:
         res = link.start_flight(v.altitude_m)

@@ -32,6 +32,11 @@ def tde(*args: str) -> subprocess.CompletedProcess:
         (["launch", "--timeout", "nan"], "--timeout must be > 0"),
         (["launch", "--out", "FILE"], "cannot create the folder"),
         (["actor", "--set", "n_a=3"], "n_a = 3 bits address only 8"),
+        (["sensor", "--id", "1", "--vehicle-signing-key-file", "FILE"], "give --vehicle too"),
+        (["sensor", "--id", "1", "--vehicle", "udpout:127.0.0.1:9", "--vehicle-signing-key-file",
+          "FILE"], "signing key: empty"),
+        (["sensor", "--id", "1", "--vehicle", "udpout:127.0.0.1:9", "--vehicle-signing-key-file",
+          "FILE/none"], "cannot read the key"),
     ],
 )
 def test_bad_runtime_flags_fail_at_once(tmp_path, args, needle) -> None:

@@ -296,3 +296,28 @@ def test_acks_meant_for_another_ground_station_are_not_taken() -> None:
         (msg,) = ml.MAVLink(None).parse_buffer(bytearray(raw))
         link._absorb(msg)
         assert len(link._acks) == queued
+
+
+def test_fly_vehicle_signs_for_a_signed_vehicle(tmp_path) -> None:
+    """`tde sensor --vehicle-signing-key-file`: the Sensor's link flies a vehicle started
+    with the same key; without it the vehicle ignores the Sensor."""
+    from common.errors import TdeError
+    from common.mission import Mission
+    from sensor.runtime import fly_vehicle, land_vehicle
+    from sim.vehicle.config import signing_key_from_text
+    from sim.world import World
+
+    keyfile = tmp_path / "v.key"
+    keyfile.write_text("drone one passphrase\n")
+    mission, start = Mission(), (20, 20)
+    world = World(mission.grid, actor_view=5, sensor_view=7)
+    args = ["--signing-key-file", str(keyfile), "--lockstep", "--home-cell", "20,20"]
+    with start_vehicle(sysid=1, extra_args=args) as v:
+        link, body = fly_vehicle(v.endpoint, mission, 1, world, start,
+                                 signing_key=signing_key_from_text(keyfile.read_text()))
+        try:
+            assert link.position_cell() == start and link.telemetry.armed
+        finally:
+            land_vehicle(link)
+    with start_vehicle(sysid=1, extra_args=args) as v, pytest.raises(TdeError):
+        fly_vehicle(v.endpoint, mission, 1, world, start)  # unsigned: refused
