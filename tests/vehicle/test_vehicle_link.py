@@ -316,7 +316,7 @@ def test_fly_vehicle_signs_for_a_signed_vehicle(tmp_path) -> None:
         link, body = fly_vehicle(v.endpoint, mission, 1, world, start,
                                  signing_key=signing_key_from_text(keyfile.read_text()))
         try:
-            assert link.position_cell() == start and link.telemetry.armed
+            assert link.position_cell() == body.position() == start and link.telemetry.armed
         finally:
             land_vehicle(link)
     with start_vehicle(sysid=1, extra_args=args) as v, pytest.raises(TdeError):
