@@ -83,14 +83,14 @@ class TestZenohBus(BusConformance):
 # ------------------------------------------------------------------ flush
 @zenoh_sessions
 def test_flush_waits_for_queued_data_that_close_would_discard() -> None:
-    """A slow link (relay reading 200 kB/s), 300 kB sent with BLOCK: zenoh still holds data
+    """A slow link (relay reading 100 kB/s), 300 kB sent with BLOCK: zenoh still holds data
     when the puts return. A bare close() loses it; flush() returns only once all arrived."""
     n, size = 300, 1000
     received = {}
     for use_flush in (False, True):
         rx, port = open_bus("rx")
         inbox = rx.subscribe("s/*", capacity=n)
-        with TcpRelay(("127.0.0.1", port), rate_bytes_per_s=200_000) as relay:
+        with TcpRelay(("127.0.0.1", port), rate_bytes_per_s=100_000) as relay:
             tx, _ = open_bus(
                 "tx",
                 connect=(tcp_endpoint(relay.port) + "#so_sndbuf=8192",),
