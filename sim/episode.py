@@ -52,7 +52,7 @@ class EpisodeResult:
     steps: int
     actor_path: list[Cell]
     bits_per_sensor: dict[int, int]
-    sensor_trajectories: dict[int, list[Cell]]
+    sensor_trajectories: dict[int, list[Cell]]  # the cell of each payload sent, in order
     sensor_starts: dict[int, Cell]
     thetas: dict[int, list[int]]
     uplink_bytes: int
@@ -168,7 +168,10 @@ def run_episode(
         actor_path=list(actor.trajectory),
         bits_per_sensor={n.logic.sensor_id: int(stats.body_bits[n.logic.sensor_id])
                          for n in nodes},
-        sensor_trajectories={n.logic.sensor_id: list(n.body.trajectory) for n in nodes},
+        # where each Sensor sensed, one cell per payload: what the Actor of the distributed
+        # runtime knows from the payload headers (the move after the last one is not seen)
+        sensor_trajectories={n.logic.sensor_id: [st.position for st in n.steps]
+                             or [n.body.trajectory[0]] for n in nodes},
         sensor_starts={n.logic.sensor_id: n.body.trajectory[0] for n in nodes},
         thetas={n.logic.sensor_id: [s.theta for s in n.steps] for n in nodes},
         uplink_bytes=int(sum(stats.payload_bytes.values())),

@@ -48,6 +48,7 @@ def test_task_driven_episode_bookkeeping(wall) -> None:
         assert res.bits_per_sensor[sid] == sum(4 + cb.template(t).k * 24 for t in thetas)
         assert res.bits_per_sensor[sid] == sum(fmt.body_bits(cb.template(t).k) for t in thetas)
         traj = res.sensor_trajectories[sid]
+        assert len(traj) == sent  # one cell per payload: what the runtime's Actor sees too
         assert traj[0] == starts[sid - 1] and unit_moves(traj)
         assert all(window_fits(c, (7, 7), wall.shape) for c in traj)
     assert res.rejected == 0
