@@ -1,7 +1,9 @@
 """Figures (matplotlib, PNG): Fig. 7-style snapshots, decoded and uncertainty maps, bar charts.
 
-Colours follow the paper's Fig. 7: the Actor's path so far in blue, its
-predicted path in green, the Sensors' trajectories in red (one shade each).
+"Fig. 7-style" (the issue's name) is the paper's fig:simulations (b)-(c), Fig. 5 of
+the paper source. Colours follow it: the Actor's path so far in blue, its
+predicted path in green; the Sensors' trajectories in red, orange, purple, ... (the
+first in red, as in the paper).
 Maps are drawn with row 0 at the top (the grid convention of common.grid).
 """
 

@@ -19,7 +19,7 @@ two directions are averaged (see :mod:`sim.experiments`).
 
 Sensor starts are drawn uniformly from the valid Sensor cells (7 x 7 view on
 the map) within Chebyshev distance ``SENSOR_START_RADIUS = 16`` of the
-Actor's start (the paper's Fig. 7 starts lie within 16 of (6, 29)).
+Actor's start (the starts of the paper's fig:simulations lie within 16 of (6, 29)).
 """
 
 from __future__ import annotations
