@@ -98,10 +98,19 @@ def ratio_bars(summary: dict, path: Path) -> Path:
     top = max([1.0, *(v for v in tops if np.isfinite(v))])
     ax.set_ylim(0, 1.3 * top)  # the band above the bars and whiskers holds the legend
     ax.set_ylabel("ratio")
-    ax.set_title(f"{summary['scenario']}: {summary['sims']} episodes, 95% CI")
+    where = f" on {map_label(summary['map'])}" if summary.get("map") else ""
+    ax.set_title(f"{summary['scenario']}{where}: {summary['sims']} episodes, 95% CI")
     ax.legend(loc="upper right", ncol=3, fontsize=9)
     ax.grid(axis="y", alpha=0.3)
     return _save(fig, path)
+
+
+def map_label(source: str) -> str:
+    """A short name for a map's source string: "default map", or the file's name with
+    its resampling ("Boston_0_256.map resampled to 64x64")."""
+    path, sep, rest = source.partition(" resampled to ")
+    name = "default map" if path.startswith("default_map(") else Path(path).name
+    return name + (sep + rest if sep else "")
 
 
 def _save(fig, path: Path) -> Path:

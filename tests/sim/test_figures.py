@@ -72,3 +72,14 @@ def test_the_bar_chart_range_holds_the_tallest_whisker(monkeypatch, tmp_path):
     small = {**row, "r_cost_ci95": 0.05}
     figures.ratio_bars({**summary, "methods": {"A": small}}, tmp_path / "r.png")
     assert seen["ylim"] == pytest.approx((0.0, 1.3))
+
+
+@pytest.mark.parametrize(("source", "label"), [
+    ("default_map(64) from matplotlib jacksboro_fault_dem.npz", "default map"),
+    ("default_map(64) from matplotlib jacksboro_fault_dem.npz resampled to 32x32",
+     "default map resampled to 32x32"),
+    ("/maps/Boston_0_256.map resampled to 64x64", "Boston_0_256.map resampled to 64x64"),
+    ("/maps/turtlebot3_world/map.yaml", "map.yaml"),
+])
+def test_the_bar_chart_title_names_the_map(source, label) -> None:
+    assert figures.map_label(source) == label
