@@ -134,9 +134,11 @@ class ActorRuntime:
                                     "at": time.monotonic()})
             log.info("actor: Sensor %d joined, taken in at round %d", sid, t)
         for sid in sorted(before - now):
-            self.membership.append({"t": t, "sensor": sid, "event": "left",
-                                    "at": time.monotonic()})
-            log.warning("actor: Sensor %d left before round %d", sid, t)
+            self._left(t, sid, time.monotonic(), "before")
+
+    def _left(self, t: int, sid: int, at: float, when: str) -> None:
+        self.membership.append({"t": t, "sensor": sid, "event": "left", "at": at})
+        log.warning("actor: Sensor %d left %s round %d", sid, when, t)
 
     # -- uplink ---------------------------------------------------------------
     def take(self, msg: Message) -> tuple[int | None, Verdict | None]:
@@ -227,8 +229,10 @@ class ActorRuntime:
                 if verdict is Verdict.ACCEPTED and sid in pending:
                     pending.discard(sid)
                     timing.arrivals[sid] = arrived
-            gone = pending - self.alive_ids()
-            if gone:  # dropped mid-round: its token went (killed, or its lease expired)
+            # dropped mid-round: its token went (killed, or its lease expired); also one that
+            # had already delivered, so a kill and a restart within one round are both seen
+            gone = set(timing.active) - timing.dropped.keys() - self.alive_ids()
+            if gone:
                 timing.dropped.update({s: time.monotonic() for s in gone})
                 pending -= gone
         timing.wait_s = time.monotonic() - published
@@ -271,6 +275,9 @@ class ActorRuntime:
                 timing.published_at = published
                 comm_start = comm_start or published
                 self.wait_round(timing, published)
+                for sid in sorted(alive_before & timing.dropped.keys()):
+                    self._left(t, sid, timing.dropped[sid], "during")
+                    alive_before.discard(sid)  # back by the next round: it joins again
                 self._close_round(t)
                 comm_end = time.monotonic()
                 self.timing.append(timing)

@@ -204,3 +204,39 @@ def test_a_flood_of_bad_payloads_does_not_flood_the_log() -> None:
     assert "further ones" in recs[3].msg
     other = logging.LogRecord("actor.node", logging.WARNING, __file__, 1, "other", (), None)
     assert f.filter(other)  # counted per message template
+
+
+def test_a_sensor_lost_and_back_within_one_round_is_seen_to_leave_and_join() -> None:
+    """A kill and a restart can both land while the Actor waits for one round's payloads:
+    the token vanishes mid-round and is back at the next round's start. The Actor's
+    liveliness view is scripted here (one look without Sensor 2, mid-round 7)."""
+    from common.bus import ForwardingBus
+
+    class Blink(ForwardingBus):
+        def __init__(self, inner) -> None:
+            super().__init__(inner)
+            self.script: list[bool] = []  # per alive() call from now on: hide Sensor 2?
+
+        def alive(self, key_expr: str) -> set[str]:
+            keys = self.inner.alive(key_expr)
+            if self.script and self.script.pop(0):
+                keys = {k for k in keys if not k.endswith("/2")}
+            return keys
+
+    m = Mission(seed=1, round_deadline_s=30.0).override(sensors=2, sets=("T=12",))
+    hub = InMemoryHub()
+    reports: dict = {}
+    threads = [start_sensor(hub, m, s, reports) for s in m.sensor_ids]
+    bus = Blink(hub.bus("actor"))
+
+    def progress(info: dict) -> None:
+        if info["t"] == 6:
+            bus.script = [False, True]  # round 7's start sees it; its first poll does not
+
+    run = run_actor(m, bus, baseline=False, progress=progress)
+    for th in threads:
+        th.join(10)
+    s = run.summary
+    events = [(e["sensor"], e["event"], e["t"]) for e in s["runtime"]["membership"]]
+    assert events == [(2, "left", 7), (2, "joined", 8)]
+    assert s["reached_goal"] and s["runtime"]["deadline_misses"] == 0
