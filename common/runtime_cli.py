@@ -31,129 +31,16 @@ from typing import Any
 from common.argtypes import make_out_dir
 from common.errors import TdeError
 from common.lifecycle import RateLimit, install_stop, setup_logging
+from common.runtime_args import (
+    add_mission_arguments,
+    add_zenoh_arguments,
+    load_cli_mission,
+    open_bus,
+)
 
 __all__ = ["RateLimit", "install_stop", "main", "register", "setup_logging"]
 
 log = logging.getLogger("tde.runtime")
-
-
-# ------------------------------------------------------------------ arguments
-def add_mission_arguments(p: argparse.ArgumentParser) -> None:
-    """Flags every runtime command shares: the mission file and its overrides."""
-    p.add_argument("--config", type=Path, help="mission TOML (default: built-in defaults)")
-    p.add_argument("--seed", type=int, help="seed of the Sensor starts not given in the mission")
-    p.add_argument("--sensors", type=int, help="number of Sensors (ids 1..N)")
-    p.add_argument("--method", choices=["uninformed", "tde", "greedy", "tde-single", "as", "fi"])
-    p.add_argument("--l", dest="ell", type=int, help="MDP neighbourhood radius l")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override one paper parameter, e.g. --set T=10 (repeatable)",
-    )
-    p.add_argument("-v", "--verbose", action="store_true", help="log every round (stderr)")
-
-
-def mission_argv(args: argparse.Namespace) -> list[str]:
-    """The mission flags of ``args`` as a command line (what launch passes to every child)."""
-    out: list[str] = []
-    if args.config:
-        out += ["--config", str(args.config)]
-    for flag, value in (
-        ("--seed", args.seed),
-        ("--sensors", args.sensors),
-        ("--method", args.method),
-        ("--l", args.ell),
-    ):
-        if value is not None:
-            out += [flag, str(value)]
-    for item in args.set:
-        out += ["--set", item]
-    if getattr(args, "verbose", False):
-        out.append("-v")
-    return out
-
-
-def load_cli_mission(args: argparse.Namespace):
-    """The mission file with the command-line overrides, checked against its map."""
-    from common.mission import Mission, load_mission
-
-    mission = load_mission(args.config) if args.config else Mission()
-    mission = mission.override(
-        seed=args.seed, sensors=args.sensors, method=args.method, ell=args.ell, sets=tuple(args.set)
-    )
-    mission.check()
-    return mission
-
-
-def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--zenoh-config",
-        type=Path,
-        metavar="FILE",
-        help="Zenoh json5 config (e.g. deploy/actor.json5); flags override it",
-    )
-    p.add_argument(
-        "--listen",
-        action="append",
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
-    )
-    p.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to dial, e.g. tcp/192.168.1.10:7447 (repeatable)",
-    )
-    p.add_argument(
-        "--mode",
-        choices=["peer", "client"],
-        help="Zenoh mode (default peer; client when a router is in between)",
-    )
-    p.add_argument(
-        "--ready-lines",
-        action="store_true",
-        help="print READY/ROUND/DONE lines on stdout (for tde launch)",
-    )
-    p.add_argument(
-        "--exit-with-parent",
-        action="store_true",
-        help="stop when the parent process dies (tde launch sets it)",
-    )
-
-
-def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
-    """A ZenohBus (peer mode by default): json5 file < mission [network] < flags."""
-    from common.zenoh_bus import ZenohBus, framing_bytes
-    from common.zenoh_config import ZenohSettings, get, make_config
-
-    net = mission.network
-    if args.zenoh_config:
-        listen, connect, lease = args.listen, args.connect, None
-    elif role == "actor":
-        listen, connect, lease = args.listen or net.actor_listen, args.connect or (), net.lease_ms
-    else:
-        listen, connect, lease = args.listen or (), args.connect or net.sensor_connect, net.lease_ms
-    settings = ZenohSettings(
-        mode=args.mode or (None if args.zenoh_config else "peer"),
-        listen=tuple(listen) if listen is not None else None,
-        connect=tuple(connect) if connect is not None else None,
-        lease_ms=lease,
-        shared_memory=None if args.zenoh_config else False,
-        gossip=None if args.zenoh_config or role == "actor" else False,
-    )
-    config = make_config(settings, path=args.zenoh_config)
-    sn = get(config, "transport/link/tx/sequence_number_resolution") or "32bit"
-    bus = ZenohBus(config, name=name)
-    endpoints = get(config, "listen/endpoints") or []
-
-    def framing(key: str, n: int) -> int:
-        return framing_bytes(
-            key, n, sn_resolution=sn if sn in ("8bit", "16bit", "32bit", "64bit") else "32bit"
-        )
-
-    return bus, framing, list(endpoints)
 
 
 def _vehicle_key(args: argparse.Namespace) -> bytes | None:

@@ -257,7 +257,7 @@ def merge_sensor_reports(summary: dict[str, Any], workdir: Path, ids: list[int],
 
 # ------------------------------------------------------------------ the command
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from common.runtime_cli import add_mission_arguments
+    from common.runtime_args import add_mission_arguments
 
     add_mission_arguments(p)
     p.add_argument("--vehicles", action="store_true",
@@ -279,7 +279,8 @@ def _ints(text: str) -> list[int]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from common.runtime_cli import load_cli_mission, mission_argv, summary_line
+    from common.runtime_args import load_cli_mission, mission_argv
+    from common.runtime_cli import summary_line
 
     mission = load_cli_mission(args)  # fail on bad input before starting anything
     if not args.timeout > 0:  # also refuses nan

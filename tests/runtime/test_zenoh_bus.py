@@ -1,8 +1,8 @@
 """The Zenoh bus on real sessions in one process: conformance, flush, wire bytes, membership.
 
 Every session listens on a free loopback port with explicit endpoints (no
-multicast). Routers, child processes, config files and the TCP relay are in
-test_zenoh_router_config.py.
+multicast). Routers, child processes and the TCP relay are in
+test_zenoh_router_config.py, config files in test_zenoh_config.py.
 """
 
 from __future__ import annotations
