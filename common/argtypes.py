@@ -43,6 +43,17 @@ def pos_float(text: str) -> float:
     return value
 
 
+def unit_float(text: str) -> float:
+    """A number in [0, 1] (a map value)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0:  # also NaN
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
+    return value
+
+
 def make_out_dir(path: Path, flag: str = "--out") -> Path:
     """Create the output folder ``path`` now and check it is writable: a bad path then
     fails before the run, instead of losing a finished run's results at the end."""

@@ -47,13 +47,10 @@ def _vehicle_key(args: argparse.Namespace) -> bytes | None:
     """The ``--vehicle-signing-key-file`` key (a TdeError naming the file if unusable)."""
     if args.vehicle_signing_key_file is None:
         return None
-    from sim.vehicle.config import signing_key_from_text
+    from sim.vehicle.config import read_signing_key_file, signing_key_from_text
 
     path = args.vehicle_signing_key_file
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise TdeError(f"--vehicle-signing-key-file {path}: cannot read the key: {e}") from None
+    text = read_signing_key_file(path)  # the error names the file
     try:
         return signing_key_from_text(text)
     except TdeError as e:

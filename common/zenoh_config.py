@@ -240,8 +240,9 @@ def unique_id() -> str:
             return zid
 
 
+_IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")  # endpoints of the form PROTO/HOST:PORT
 _IP_ENDPOINT = re.compile(
-    r"(tcp|udp|tls|quic|ws)/(\[[0-9A-Fa-f:.]+\]|[^/:?#\[\]]+):(\d+)([?#].*)?"
+    rf"({'|'.join(_IP_PROTOCOLS)})/(\[[0-9A-Fa-f:.]+\]|[^/:?#\[\]]+):(\d+)([?#].*)?"
 )
 
 
@@ -252,7 +253,7 @@ def check_endpoint(endpoint: str, what: str = "endpoint") -> str:
     without a word; other protocols are left to zenoh.
     """
     proto = endpoint.split("/", 1)[0]
-    if proto in ("tcp", "udp", "tls", "quic", "ws"):
+    if proto in _IP_PROTOCOLS:
         m = _IP_ENDPOINT.fullmatch(endpoint)
         if m is None or int(m.group(3)) > 65535:
             raise ZenohConfigError(

@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from common.argtypes import make_out_dir, nonneg_int, pos_int
+from common.argtypes import make_out_dir, nonneg_int, pos_int, unit_float
 from common.errors import UserError
 from common.grid import Cell, GridMap
 from common.params import Params, load_params
@@ -21,7 +21,7 @@ def add_map_arguments(p: argparse.ArgumentParser) -> None:
                    " default: the built-in 64 x 64 Jacksboro terrain map")
     p.add_argument("--map-size", type=_size, metavar="H[xW]",
                    help="resample the map to this size by block means")
-    p.add_argument("--map-unknown", type=_unit, default=0.5, metavar="V",
+    p.add_argument("--map-unknown", type=unit_float, default=0.5, metavar="V",
                    help="value of a ROS map's unknown cells, in [0, 1] (default 0.5: "
                    "traversable; 1: a wall)")
     p.add_argument("--start", type=_cell, metavar="R,C", help="Actor start (row,col)")
@@ -277,16 +277,6 @@ def _ints(text: str) -> list[int]:
     if not values or min(values) < 0:
         raise argparse.ArgumentTypeError(f"expected rounds >= 0 like 8,61, got {text!r}")
     return values
-
-
-def _unit(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
-    if not 0.0 <= value <= 1.0:  # also NaN
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
-    return value
 
 
 def _size(text: str) -> tuple[int, int]:

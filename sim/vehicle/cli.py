@@ -110,10 +110,9 @@ def load_settings(args: argparse.Namespace) -> dict[str, Any]:
         if value is not None:
             settings[name] = value
     if args.signing_key_file is not None:
-        try:
-            settings["signing_key"] = args.signing_key_file.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as e:
-            raise UserError(f"{args.signing_key_file}: cannot read the signing key: {e}") from None
+        from sim.vehicle.config import read_signing_key_file
+
+        settings["signing_key"] = read_signing_key_file(args.signing_key_file)
     return settings
 
 

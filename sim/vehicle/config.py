@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from common.errors import TdeError
 from sim.vehicle import kinematics as kin
@@ -21,6 +22,15 @@ ENDPOINT_SCHEMES = ("udpin", "udpout", "tcpin", "tcp")
 
 class VehicleError(TdeError, ValueError):
     """Bad vehicle configuration or endpoint; the message names the field."""
+
+
+def read_signing_key_file(path: Path) -> str:
+    """The text of a signing-key file (for :func:`signing_key_from_text`); VehicleError
+    naming the file if it cannot be read."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise VehicleError(f"{path}: cannot read the signing key: {e}") from None
 
 
 def signing_key_from_text(text: str) -> bytes:

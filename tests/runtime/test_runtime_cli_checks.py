@@ -36,7 +36,7 @@ def tde(*args: str) -> subprocess.CompletedProcess:
         (["sensor", "--id", "1", "--vehicle", "udpout:127.0.0.1:9", "--vehicle-signing-key-file",
           "FILE"], "signing key: empty"),
         (["sensor", "--id", "1", "--vehicle", "udpout:127.0.0.1:9", "--vehicle-signing-key-file",
-          "FILE/none"], "cannot read the key"),
+          "FILE/none"], "cannot read the signing key"),
     ],
 )
 def test_bad_runtime_flags_fail_at_once(tmp_path, args, needle) -> None:
