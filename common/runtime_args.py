@@ -15,7 +15,9 @@ def add_mission_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="mission TOML (default: built-in defaults)")
     p.add_argument("--seed", type=int, help="seed of the Sensor starts not given in the mission")
     p.add_argument("--sensors", type=int, help="number of Sensors (ids 1..N)")
-    p.add_argument("--method", choices=["uninformed", "tde", "greedy", "tde-single", "as", "fi"])
+    from common.mission import METHODS
+
+    p.add_argument("--method", choices=METHODS)
     p.add_argument("--l", dest="ell", type=int, help="MDP neighbourhood radius l")
     p.add_argument(
         "--set",

@@ -69,8 +69,9 @@ def resolve_mission(args: argparse.Namespace) -> tuple[GridMap, Params]:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="run one in-process episode")
     add_map_arguments(p)
-    p.add_argument("--method", default="tde",
-                   choices=["uninformed", "tde", "greedy", "tde-single", "as", "fi"])
+    from sim.methods import METHOD_NAMES
+
+    p.add_argument("--method", default="tde", choices=METHOD_NAMES)
     p.add_argument("--l", dest="ell", type=int, help="MDP neighbourhood radius l")
     p.add_argument("--sensors", type=int,
                    help="number of Sensors (default 3; 1 for tde-single, as, fi; "
@@ -180,33 +181,12 @@ def run_experiment(args: argparse.Namespace) -> int:
             step["next"] = done + max(1, total // 20)
 
     out = args.out
-    partial = out / "runs.partial.csv"  # every finished run at once: Ctrl-C loses none
-    kept = 0
-    with partial.open("w", newline="") as f:
-        writer = None
-
-        def keep(row: dict) -> None:
-            nonlocal writer, kept
-            if writer is None:
-                writer = csv.DictWriter(f, fieldnames=list(row))
-                writer.writeheader()
-            writer.writerow(row)
-            f.flush()
-            kept += 1
-
+    with PartialRuns(out / "runs.partial.csv") as keep:
         try:
             rows, summary = run_scenario(scenario, grid, params, sims=args.sims, seed=args.seed,
                                          workers=args.workers, progress=progress, on_run=keep)
-        except BaseException as e:
-            bar.close()
-            if not kept:
-                partial.unlink()
-            elif isinstance(e, KeyboardInterrupt):
-                print(f"interrupted: the {kept} finished episode runs are in {partial}",
-                      file=sys.stderr)
-            raise
-    bar.close()
-    partial.unlink()
+        finally:
+            bar.close()  # before PartialRuns says what it kept
     summary.update(seed=args.seed, map=grid.source)
     with (out / "episodes.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -235,6 +215,36 @@ def _cells(text: str) -> list[Cell]:
     return [_cell(p) for p in text.split(";") if p.strip()]
 
 
+class PartialRuns:
+    """Every finished episode run appended to ``path`` at once (one CSV row each), so an
+    interrupted experiment keeps them; removed once the experiment ends, or if it failed
+    before any run finished."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.count = path, 0
+        self._writer: csv.DictWriter | None = None
+
+    def __enter__(self) -> PartialRuns:
+        self._file = self.path.open("w", newline="")
+        return self
+
+    def __call__(self, row: dict) -> None:
+        if self._writer is None:
+            self._writer = csv.DictWriter(self._file, fieldnames=list(row))
+            self._writer.writeheader()
+        self._writer.writerow(row)
+        self._file.flush()
+        self.count += 1
+
+    def __exit__(self, kind, exc, tb) -> None:
+        self._file.close()
+        if kind is None or not self.count:
+            self.path.unlink()
+        elif issubclass(kind, KeyboardInterrupt):
+            print(f"interrupted: the {self.count} finished episode runs are in {self.path}",
+                  file=sys.stderr)
+
+
 def run_config(args: argparse.Namespace, grid: GridMap, params: Params) -> dict:
     """What reproduces an experiment: the command line, the map, every parameter."""
     from dataclasses import asdict
@@ -253,7 +263,9 @@ def run_config(args: argparse.Namespace, grid: GridMap, params: Params) -> dict:
 def _sensor_count(args: argparse.Namespace) -> int:
     """The number of Sensors: none for Uninformed, one for the single-Sensor methods, else
     ``--sensors`` (default 3); ``--sensor-starts`` must agree with it."""
-    single = args.method in ("tde-single", "as", "fi")
+    from common.mission import SINGLE_SENSOR_METHODS
+
+    single = args.method in SINGLE_SENSOR_METHODS
     given = len(args.sensor_starts) if args.sensor_starts else None
     if args.method == "uninformed":
         if given or args.sensors:
