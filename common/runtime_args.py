@@ -6,8 +6,11 @@ round``."""
 from __future__ import annotations
 
 import argparse
+import logging
 from pathlib import Path
 from typing import Any
+
+log = logging.getLogger("tde.runtime")
 
 
 def add_mission_arguments(p: argparse.ArgumentParser) -> None:
@@ -99,8 +102,8 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
 
 def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
     """A ZenohBus (peer mode by default): json5 file < mission [network] < flags."""
-    from common.zenoh_bus import ZenohBus, framing_bytes
-    from common.zenoh_config import ZenohSettings, get, make_config
+    from common.zenoh_bus import ZenohBus, ZenohBusError, framing_bytes
+    from common.zenoh_config import ZenohSettings, apply, ephemeral_port, get, make_config
 
     net = mission.network
     if args.zenoh_config:
@@ -119,12 +122,20 @@ def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
     )
     config = make_config(settings, path=args.zenoh_config)
     sn = get(config, "transport/link/tx/sequence_number_resolution") or "32bit"
+    endpoints = list(get(config, "listen/endpoints") or [])
+    ephemeral = any(ephemeral_port(e) for e in endpoints)
+    if ephemeral:  # the only way zenoh-python tells the port it bound
+        apply(config, {"adminspace/enabled": True}, origin="listen port 0")
     bus = ZenohBus(config, name=name)
-    endpoints = get(config, "listen/endpoints") or []
+    if ephemeral:
+        try:
+            endpoints = bus.listening_locators()
+        except ZenohBusError as e:  # keep the configured endpoints, say why they show port 0
+            log.warning("%s: cannot tell the bound listen port: %s", name, e)
 
     def framing(key: str, n: int) -> int:
         return framing_bytes(
             key, n, sn_resolution=sn if sn in ("8bit", "16bit", "32bit", "64bit") else "32bit"
         )
 
-    return bus, framing, list(endpoints)
+    return bus, framing, endpoints

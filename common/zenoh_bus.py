@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import json
 import threading
 from collections import Counter
 from typing import Any
@@ -265,6 +266,30 @@ class ZenohBus(Bus):
         self._check_open()
         info = self.session.info
         return {str(z) for z in (*info.peers_zid(), *info.routers_zid())}
+
+    def listening_locators(self, timeout: float = 2.0) -> list[str]:
+        """The locators this session listens on, as bound (port 0 resolved), from the admin space.
+
+        Needs ``adminspace/enabled: true`` in the config (:func:`common.runtime_args.open_bus`
+        sets it when a listen endpoint has port 0); zenoh-python 1.10 has no other way to
+        ask. Raises :class:`ZenohBusError` if the admin space does not answer.
+        """
+        self._check_open()
+        try:
+            for reply in self.session.get(f"@/{self.zid}/*", timeout=timeout):
+                if reply.ok is None:
+                    continue
+                try:
+                    info = json.loads(reply.ok.payload.to_bytes())
+                except ValueError:
+                    continue  # not the session's record (e.g. gzipped metrics)
+                if isinstance(info, dict) and isinstance(info.get("locators"), list):
+                    return [str(loc) for loc in info["locators"]]
+        except zenoh.ZError as e:
+            raise ZenohBusError(f"bus {self.name!r}: admin space query failed: {_zerr(e)}") from e
+        raise ZenohBusError(
+            f"bus {self.name!r}: the admin space gave no locators (is adminspace/enabled set?)"
+        )
 
     # --------------------------------------------------------- internals
     def _check_open(self) -> None:

@@ -263,6 +263,12 @@ def check_endpoint(endpoint: str, what: str = "endpoint") -> str:
     return endpoint
 
 
+def ephemeral_port(endpoint: str) -> bool:
+    """True if ``endpoint`` is an IP endpoint with port 0 (the OS picks the port on bind)."""
+    m = _IP_ENDPOINT.fullmatch(endpoint)
+    return m is not None and int(m.group(3)) == 0
+
+
 def check_node_id(zid: str) -> str:
     """``zid`` if it is a valid Zenoh id (1 to 32 hex digits, no leading zero)."""
     if not re.fullmatch(r"[1-9a-f][0-9a-f]{0,31}", zid):

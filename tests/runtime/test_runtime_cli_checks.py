@@ -56,3 +56,24 @@ def test_a_malformed_vehicle_endpoint_is_a_typed_error(endpoint) -> None:
     with pytest.raises(VehicleLinkError, match="cannot open") as e:
         link.connect()
     assert isinstance(e.value, TdeError)
+
+
+def test_an_actor_on_port_0_prints_the_port_it_bound(tmp_path) -> None:
+    """``READY actor`` (and the log) name the bound port, which a Sensor can then dial."""
+    import socket
+
+    p = subprocess.Popen(
+        [sys.executable, "-m", "common.cli", "actor", "--listen", "tcp/127.0.0.1:0",
+         "--ready-lines", "--out", str(tmp_path / "out")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        line = p.stdout.readline().split()
+        assert line[:2] == ["READY", "actor"], line
+        host, port = line[2].removeprefix("tcp/").rsplit(":", 1)
+        assert host == "127.0.0.1" and int(port) > 0
+        with socket.create_connection((host, int(port)), timeout=5):
+            pass  # the Actor's Zenoh listener is there
+    finally:
+        p.terminate()
+        p.communicate(timeout=30)

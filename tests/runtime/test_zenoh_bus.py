@@ -271,3 +271,25 @@ def test_throttled_zenoh_bus_delays_in_real_time() -> None:
         assert link.counters().delivered_bits == 8 * 360
         sensor.close()
 
+
+
+# ------------------------------------------------------------------ listen port 0
+@zenoh_sessions
+def test_a_bus_on_port_0_reports_the_port_it_bound_and_can_be_dialled() -> None:
+    config = make_config(ZenohSettings(listen=("tcp/127.0.0.1:0",)))
+    config.insert_json5("adminspace/enabled", "true")
+    buses: list[ZenohBus] = []
+    with closing_all(buses):
+        buses.append(ZenohBus(config, name="a"))
+        (locator,) = buses[0].listening_locators()
+        host, port = locator.removeprefix("tcp/").rsplit(":", 1)
+        assert host == "127.0.0.1" and 0 < int(port) <= 65535
+        buses.append(ZenohBus(make_config(ZenohSettings(connect=(locator,))), name="b"))
+        assert wait_for(lambda: buses[0].peers() == {buses[1].zid})
+
+
+@zenoh_sessions
+def test_without_the_admin_space_the_bound_port_is_a_typed_error() -> None:
+    bus = ZenohBus(make_config(ZenohSettings(listen=("tcp/127.0.0.1:0",))), name="a")
+    with closing_all([bus]), pytest.raises(ZenohBusError, match="no locators"):
+        bus.listening_locators(timeout=0.5)
