@@ -30,14 +30,12 @@ TIGHT = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktr
          "max_iter": 500}
 
 
-def reference_decode(cs: ConstraintSet) -> tuple[np.ndarray, str]:
-    """Solve Eq. (decod_paper) directly; returns (xhat, cvxpy status).
+def reference_constraints(cs: ConstraintSet, x: cp.Variable) -> list:
+    """The intersection of the Eq. (constraints_abstraction) sets of ``cs`` on ``x``, in cvxpy.
 
     Exact abstractions (tolerances 0): mean equality and (1/N_i) sum (x_j - o_i)^2 <= V_i.
     Quantised: |mean_i(x) - o_i| <= mean_tol and (1/N_i) sum (x_j - mean_i(x))^2 <= V_i + var_tol.
     """
-    n = cs.n_cells
-    x = cp.Variable(n)
     cons = [x >= 0, x <= 1]
     seen = ~np.isnan(cs.exact)
     if seen.any():
@@ -60,12 +58,44 @@ def reference_decode(cs: ConstraintSet) -> tuple[np.ndarray, str]:
                 cons.append(cp.sum_squares(xi - o) <= size * v)
             else:
                 cons.append(cp.sum_squares(xi - mean) <= size * (v + ab.var_tol))
-    prob = cp.Problem(cp.Minimize(cp.sum_squares(x - 0.5)), cons)
+    return cons
+
+
+def _solve(prob: cp.Problem) -> None:
     with warnings.catch_warnings():  # "Solution may be inaccurate": reported as the status
         warnings.simplefilter("ignore", UserWarning)
         prob.solve(solver=cp.CLARABEL, **TIGHT)
-    value = np.full(n, np.nan) if x.value is None else np.asarray(x.value, dtype=np.float64)
-    return value, str(prob.status)
+
+
+def reference_decode(cs: ConstraintSet) -> tuple[np.ndarray, str]:
+    """Solve Eq. (decod_paper) directly over :func:`reference_constraints`; (xhat, cvxpy status)."""
+    x = cp.Variable(cs.n_cells)
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(x - 0.5)), reference_constraints(cs, x))
+    _solve(prob)
+    if x.value is None:
+        return np.full(cs.n_cells, np.nan), str(prob.status)
+    return np.asarray(x.value, dtype=np.float64), str(prob.status)
+
+
+def reference_ranges(cs: ConstraintSet, cells: np.ndarray) -> np.ndarray:
+    """H_j = max x_j - min x_j over the set of ``cs`` for each j in ``cells`` (Proposition 1's
+    left-hand side): two linear programs per cell, one parametrised cvxpy model."""
+    x = cp.Variable(cs.n_cells)
+    c = cp.Parameter(cs.n_cells)
+    prob = cp.Problem(cp.Maximize(c @ x), reference_constraints(cs, x))
+    out = []
+    for j in cells:
+        ends = []
+        for sign in (1.0, -1.0):
+            e = np.zeros(cs.n_cells)
+            e[j] = sign
+            c.value = e
+            _solve(prob)
+            if prob.status not in ("optimal", "optimal_inaccurate"):
+                raise AssertionError(f"range of cell {j}: cvxpy status {prob.status}")
+            ends.append(sign * float(prob.value))
+        out.append(ends[0] - ends[1])
+    return np.array(out)
 
 
 def objective(x: np.ndarray) -> float:

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from reference_decoder import make_case, random_partition, smooth_map, window_abstraction
+from reference_decoder import (
+    make_case,
+    random_partition,
+    reference_ranges,
+    smooth_map,
+    window_abstraction,
+)
 
 from common.constraints import Abstraction, ConstraintSet
 from common.decoder import decode
@@ -150,3 +156,16 @@ def test_incremental_bound_equals_the_batch_bound() -> None:
     np.testing.assert_array_equal(dec.uncertainty_bound_with(last), uncertainty_bound(case.cs))
     dec.add(last)
     np.testing.assert_array_equal(dec.uncertainty_bound(), uncertainty_bound(case.cs))
+
+
+@pytest.mark.parametrize(("seed", "quantum"), [(5, 0.0), (6, 1 / 255)])
+def test_proposition_1_h_bounds_the_range_of_every_cell_over_the_set(seed, quantum) -> None:
+    """Proposition 1 as stated: h_j >= H_j = max x_j - min x_j over C_t (slow cvxpy ranges),
+    on every cell with information that the Actor has not observed."""
+    case = make_case(seed, shape=(10, 10), sensors=2, steps=2, quantum=quantum,
+                     var_quantum=quantum / 4, observe=1)
+    h = uncertainty_bound(case.cs)
+    cells = np.flatnonzero((h < 1.0) & np.isnan(case.cs.exact))
+    assert cells.size >= 20  # enough cells carry information for the check to mean something
+    gaps = h[cells] - reference_ranges(case.cs, cells)
+    assert gaps.min() >= -1e-6, (cells[gaps.argmin()], gaps.min())
