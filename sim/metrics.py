@@ -38,16 +38,27 @@ def cost_ratios(costs: Sequence[float], c_max: float) -> np.ndarray:
 
 
 def bits_reference(bits: Mapping[str, Sequence[float]]) -> str:
-    """The method with the largest total bits over all episodes (defines B_max)."""
+    """The method with the largest total bits over all episodes (defines B_max).
+
+    A tie on the total goes to the method whose name sorts last, so the choice never
+    depends on the order of ``bits``.
+    """
     return max(bits, key=lambda m: (float(np.sum(bits[m])), m))
 
 
 def bit_ratios(bits: Mapping[str, Sequence[float]]) -> dict[str, np.ndarray]:
-    """B(i) / B_max(i) per method and episode, Eq. (bit_ratio) before averaging."""
+    """B(i) / B_max(i) per method and episode, Eq. (bit_ratio) before averaging (bits / bits).
+
+    Where the B_max method sent nothing in episode i, a method that sent nothing too has
+    ratio 0, and one that sent bits has NaN: its ratio to nothing is undefined, and NaN
+    carries into r_bits instead of a made-up number. (The simulator cannot produce this;
+    every Sensor sends T + 1 payloads.)
+    """
     ref = np.asarray(bits[bits_reference(bits)], dtype=float)
     out = {}
     for name, b in bits.items():
         b = np.asarray(b, dtype=float)
         with np.errstate(divide="ignore", invalid="ignore"):
-            out[name] = np.where(ref > 0, b / np.where(ref > 0, ref, 1.0), 0.0)
+            ratio = b / np.where(ref > 0, ref, 1.0)
+        out[name] = np.where(ref > 0, ratio, np.where(b > 0, np.nan, 0.0))
     return out

@@ -31,6 +31,21 @@ def test_bit_ratio_uses_the_method_with_most_total_bits() -> None:
     assert r["c"].tolist() == pytest.approx([0.5, 1 / 6])
 
 
+def test_bit_ratio_against_a_reference_that_sent_nothing_is_undefined_not_zero() -> None:
+    bits = {"a": [0, 100], "b": [5, 0], "c": [0, 7]}
+    # totals 100, 5, 7 -> B_max is a; in episode 0 it sent nothing
+    r = bit_ratios(bits)
+    assert r["a"].tolist() == [0.0, 1.0]  # 0 / 0: nothing sent by either
+    assert np.isnan(r["b"][0]) and r["b"][1] == 0.0  # 5 / 0 is undefined
+    assert r["c"].tolist() == [0.0, pytest.approx(0.07)]
+    assert np.isnan(mean_ci95(r["b"])[0])
+
+
+def test_a_tie_on_total_bits_goes_to_the_last_name_whatever_the_order() -> None:
+    assert bits_reference({"a": [10, 0], "b": [0, 10]}) == "b"
+    assert bits_reference({"b": [0, 10], "a": [10, 0]}) == "b"
+
+
 def test_ci_matches_scipy_interval() -> None:
     x = np.random.default_rng(4).normal(size=40)
     mean, half = mean_ci95(x)
