@@ -132,7 +132,8 @@ def value_iteration(
     Starts from ``V = 0`` and stops after the first update whose sup-norm is
     below ``tol``, so ``|V - V*| <= gamma tol / (1 - gamma)``. The loop is
     capped at the contraction bound ``log(tol / |R~|_inf) / log(gamma)`` plus
-    a margin, so floating-point stalling cannot hang it. Returns ``(n,)``.
+    a margin, so floating-point stalling cannot hang it. Returns ``(n,)``: V in the units
+    of the reward (weighted uncertainty, map-value units summed over a view), discounted.
     """
     r = np.asarray(rewards, dtype=np.float64)
     T = np.asarray(transitions)

@@ -1,5 +1,9 @@
 """Compression templates and the codebook Theta = {1, ..., K} (paper, "Preliminaries", Fig. 2).
 
+The paper's Fig. 2 (``fig:abstr_set``) has no image in the paper source; its text fixes
+only the 7 x 7 window, K = 10 and k = 7 for theta = 8 and 9. The other eight templates,
+and reading theta = 8 as the rows and 9 as the columns, are this project's choices.
+
 A :class:`Template` partitions (part of) an ``h x w`` window into compressed
 cells ``i in I^theta``. ``groups[i]`` lists the window-local row-major indices
 ``q = r * w + c`` of the finest cells ``j in i`` (see :mod:`common.grid`);

@@ -9,6 +9,7 @@ solution and for the other candidates tried on the same set (cones found binding
 earlier sets are not kept: a larger seed makes every solve slower).
 ``changed_cells(candidate)`` names the cells where such a decode may differ from the
 set's own; the encoder's pruning bound (:mod:`sensor.encoder`) rests on it.
+Units: map values (and the estimate) in [0, 1], as in :mod:`common.decoder`.
 """
 
 from __future__ import annotations

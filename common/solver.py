@@ -173,9 +173,9 @@ def _settings(overrides: dict[str, object] | None) -> clarabel.DefaultSettings:
 
 
 def symmetry_classes(p: BallProjection) -> tuple[np.ndarray, np.ndarray]:
-    """Classes of interchangeable variables: the same column of ``G``, the same cones
-    (with multiplicity), the same ``lo``, ``hi`` and ``c``. Returns each variable's class
-    and each class's size.
+    """Classes of interchangeable variables of Eq. (decod_paper)'s projection: the same
+    column of ``G``, the same cones (with multiplicity), the same ``lo``, ``hi`` and ``c``.
+    Returns each variable's class and each class's size.
 
     Swapping two variables of a class maps the problem onto itself (the cone norms are
     symmetric in their entries), and the solution is unique (the objective is strictly
@@ -206,7 +206,9 @@ def solve_ball_projection(
     merge: bool = True,
 ) -> tuple[ConicSolution, Multipliers]:
     """The BallProjection through Clarabel (cones as ``||raw_g - m_g 1|| <= r_g``, with a
-    free centre ``m_g`` per centred cone; the objective as ``1/2 x^T x - c^T x``).
+    free centre ``m_g`` per centred cone; the objective as ``1/2 x^T x - c^T x``): one
+    component of Eq. (decod_paper) over the sets of Eq. (constraints_abstraction). Units:
+    map values in [0, 1], radii in value units.
 
     ``merge`` (default): one unknown ``z_k`` per :func:`symmetry_classes` class of ``w_k``
     variables, so the objective becomes ``1/2 sum_k w_k z_k^2 - w_k c_k z_k``, a row's
@@ -318,7 +320,8 @@ def solve_ball_projection_lazily(
     settings: dict[str, object] | None = None,
 ) -> tuple[ConicSolution, Multipliers]:
     """Clarabel with cone generation: solve with the cones ``keep`` only, add the cones the
-    answer violates by more than ``tol``, repeat. The answer of the last round meets every
+    answer violates by more than ``tol`` (value units), repeat; Eq. (decod_paper) as in
+    :func:`solve_ball_projection`. The answer of the last round meets every
     cone, so it solves the whole problem (the dropped cones get zero multipliers).
 
     Interchangeable variables are merged (:func:`solve_ball_projection`) when some row is

@@ -83,7 +83,13 @@ def observe(
 
 
 def bound_from_interval(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """``h = clip(min(upper, 1) - max(lower, 0), 0, 1)``: Eq. (bounds_b) as an interval width."""
+    """``h = clip(min(upper, 1) - max(lower, 0), 0, 1)``, the width of the interval (units of a
+    map value, in [0, 1]).
+
+    With :func:`uncertainty_interval`'s bounds this is Eq. (bounds_b) tightened by each
+    group's mean and the [0, 1] box (docs/design.md, "Uncertainty bound h"): never wider
+    than the paper's h, and still a bound on the range of x_j over C_t (Proposition 1).
+    """
     return np.clip(np.minimum(upper, 1.0) - np.maximum(lower, 0.0), 0.0, 1.0)
 
 
