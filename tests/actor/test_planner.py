@@ -123,8 +123,14 @@ def test_tie_rule_on_an_open_map() -> None:
         (1, 0),
         (0, 0),
     )
-    # Same input, same output.
-    assert plan_path(x, (2, 0), (0, 2), a=A, eps=EPS) == plan_path(x, (2, 0), (0, 2), a=A, eps=EPS)
+    # Back from (0, 2): nothing above, so below first: (1, 2), (2, 2), then left twice.
+    assert plan_path(x, (2, 0), (0, 2), a=A, eps=EPS).path == (
+        (2, 0),
+        (2, 1),
+        (2, 2),
+        (1, 2),
+        (0, 2),
+    )
 
 
 def test_zero_cost_cells_give_the_fewest_cell_optimal_path() -> None:

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from reference_decoder import reference_decode
 
 from common.codebook import default_codebook
 from common.codec import PayloadFormat, decode_message, to_abstraction
-from common.constraints import ConstraintSet
-from common.decoder import decode
+from common.constraints import Abstraction, ConstraintSet
 from common.grid import window_indices
 from common.params import Params
 from common.uncertainty import uncertainty_bound
@@ -41,8 +41,31 @@ def run_steps(enc: Encoder, values, centers, weights):
         enc.commit(enc.choose(c, window(values, c), weights, t).abstraction)
 
 
+def independent_candidate(win: np.ndarray, theta: int, center, bits: int) -> Abstraction:
+    """Template ``theta`` on the window, written out here: group means and Eq. (variance),
+    each rounded to the nearest of ``2**bits`` levels (means on [0, 1], variances on
+    [0, 1/4]), with half-step tolerances as the Actor decodes them."""
+    cells = window_indices(center, (7, 7), SHAPE)
+    groups = CB.template(theta).groups
+    mean_step, var_step = 1 / (2**bits - 1), 0.25 / (2**bits - 1)
+    means = np.array([win[list(g)].mean() for g in groups])
+    variances = np.array([np.mean((win[list(g)] - m) ** 2) for g, m in zip(groups, means,
+                                                                            strict=True)])
+    return Abstraction(
+        theta=theta,
+        cells=np.concatenate([cells[list(g)] for g in groups]),
+        group=np.concatenate([np.full(len(g), i) for i, g in enumerate(groups)]),
+        mean=np.round(means / mean_step) * mean_step,
+        variance=np.round(variances / var_step) * var_step,
+        mean_tol=mean_step / 2 * (1 + 1e-9) + 4 * np.finfo(float).eps,
+        var_tol=var_step / 2 * (1 + 1e-9) + np.finfo(float).eps,
+    )
+
+
 def test_scores_match_a_direct_recomputation() -> None:
-    """J(theta) = beta D + (1-beta) H + 0.05 k, recomputed with decode() and uncertainty_bound()."""
+    """J(theta) = beta D + (1-beta) H + 0.05 k (Eq. encoder), recomputed independently: the
+    candidate written out in the test, decoded by the slow cvxpy model of Eq. (decod_paper)
+    over the Sensor's history, and H from Eq. (bounds)."""
     p = Params()
     values = world(1)
     W = np.random.default_rng(2).uniform(0, 1, SHAPE)
@@ -55,16 +78,23 @@ def test_scores_match_a_direct_recomputation() -> None:
     seen = ~np.isnan(enc.observed)
     w = W.reshape(-1)
     for theta in CB.thetas:
-        _, cand = enc.candidate(theta, center, win, 3)
+        cand = independent_candidate(win, theta, center, p.n_m // 2)
+        _, ours = enc.candidate(theta, center, win, 3)
+        np.testing.assert_array_equal(ours.cells, cand.cells)
+        np.testing.assert_allclose(ours.mean, cand.mean, atol=1e-12)
+        np.testing.assert_allclose(ours.variance, cand.variance, atol=1e-12)
+        assert ours.mean_tol == pytest.approx(cand.mean_tol, rel=1e-6)
+        assert ours.var_tol == pytest.approx(cand.var_tol, rel=1e-6)
         cs = ConstraintSet(SHAPE[0] * SHAPE[1])
         for ab in enc.decoder.constraint_set.abstractions:
             cs.add(ab)
         cs.add(cand)
-        xhat = decode(cs).xhat
+        xhat, status = reference_decode(cs)
+        assert status in ("optimal", "optimal_inaccurate"), (theta, status)
         D = np.sum((w[seen] * (enc.observed[seen] - xhat[seen])) ** 2)
         H = np.sum((w * uncertainty_bound(cs)) ** 2)
         J = p.beta * D + (1 - p.beta) * H + 0.05 * CB.template(theta).k
-        assert choice.scores[theta] == pytest.approx(J, abs=1e-6)
+        assert choice.scores[theta] == pytest.approx(J, abs=1e-7)
     assert choice.theta == min(choice.scores, key=lambda k: (choice.scores[k], k))
 
 
