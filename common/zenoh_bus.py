@@ -376,11 +376,11 @@ def _main(argv: list[str] | None = None) -> int:
     parser.add_argument("config", help="json5 file, e.g. deploy/router.json5")
     parser.add_argument("--listen", action="append", help="endpoint overriding the file's")
     args = parser.parse_args(argv)
-    settings = ZenohSettings(listen=tuple(args.listen)) if args.listen else None
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
+        settings = ZenohSettings(listen=tuple(args.listen)) if args.listen else None
         run_router(make_config(settings, path=args.config), stop)
     except TdeError as e:
         print(f"error: {e}", file=sys.stderr)

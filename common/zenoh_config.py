@@ -180,8 +180,21 @@ def make_config(
         apply(config, settings.as_keys(), origin=origin)
     if extra:
         apply(config, extra, origin=origin)
+    _check_endpoints(config, origin)
     _check_tls_files(config, origin)
     return config
+
+
+def _check_endpoints(config: zenoh.Config, origin: str) -> None:
+    """The file's listen and connect endpoints pass :func:`check_endpoint` too (a list, or
+    per-mode lists): zenoh would retry a malformed ``connect`` one in silence."""
+    for key in ("listen/endpoints", "connect/endpoints"):
+        value = get(config, key)
+        lists = value.values() if isinstance(value, dict) else [value or []]
+        for endpoints in lists:
+            for endpoint in endpoints if isinstance(endpoints, list) else []:
+                if isinstance(endpoint, str):
+                    check_endpoint(endpoint, f"{origin}: {key}")
 
 
 _TLS_FILES = ("root_ca_certificate", "connect_certificate", "connect_private_key",
@@ -193,8 +206,22 @@ def _check_tls_files(config: zenoh.Config, origin: str) -> None:
     when it dials, and a connecting node then retries in silence until it gives up."""
     for name in _TLS_FILES:
         value = get(config, f"transport/link/tls/{name}")
-        if isinstance(value, str) and value and not Path(value).is_file():
+        if not (isinstance(value, str) and value):
+            continue
+        if not Path(value).is_file():
             raise ZenohConfigError(f"{origin}: transport/link/tls/{name}: no such file {value}")
+        want = "PRIVATE KEY-----" if name.endswith("private_key") else "CERTIFICATE-----"
+        # (-----BEGIN PRIVATE KEY-----, -----BEGIN EC PRIVATE KEY-----, ...)
+        try:
+            text = Path(value).read_text(encoding="ascii", errors="replace")
+        except OSError as e:
+            raise ZenohConfigError(f"{origin}: transport/link/tls/{name}: {e}") from None
+        if not re.search(r"-----BEGIN [A-Z ]*" + want, text):
+            kind = "private key" if name.endswith("private_key") else "certificate"
+            raise ZenohConfigError(
+                f"{origin}: transport/link/tls/{name}: {value} holds no PEM {kind} "
+                f"(no '-----BEGIN ...{want}' line)"
+            )
 
 
 def load_file(path: str | Path) -> zenoh.Config:

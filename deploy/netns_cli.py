@@ -59,6 +59,14 @@ def _cmd_relay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parse_relay(item: str) -> tuple[str, str, int]:
+    """``HOST:TARGET:PORT`` of ``--relay``, or NetnsError naming it."""
+    parts = item.split(":")
+    if len(parts) != 3 or not all(parts) or not parts[2].isdigit() or not 0 < int(parts[2]) < 65536:
+        raise NetnsError(f"--relay {item!r}: expected HOST:TARGET:PORT, e.g. s2:actor:7447")
+    return parts[0], parts[1], int(parts[2])
+
+
 def _cmd_up(args: argparse.Namespace) -> int:
     links = {}
     for item in args.link:
@@ -66,13 +74,13 @@ def _cmd_up(args: argparse.Namespace) -> int:
         if not sep:
             raise NetnsError(f"--link {item!r}: expected HOST:key=value,...")
         links[host] = parse_link_spec(spec)
+    relays = [_parse_relay(item) for item in args.relay]  # all checked before any namespace
     with EmulatedNetwork(args.prefix, args.hosts.split(","), links) as net:
         print(f"hub   {net.hub:30} {net.hub_address}")
         for host in net.hosts:
             print(f"{host:5} {net.namespace(host):30} {net.address(host)}  {net.links.get(host)}")
-        for item in args.relay:
-            host, target, port = item.split(":")
-            relay = net.relay(host, target, int(port))
+        for host, target, port in relays:
+            relay = net.relay(host, target, port)
             print(f"relay: {host} dials {relay.endpoint()} (or hub:{relay.port}) for "
                   f"{target}:{port}, {relay.delay_ms} ms each way")
         print("run: ip netns exec NAMESPACE COMMAND; Ctrl-C tears it all down", flush=True)

@@ -331,6 +331,11 @@ def test_cli_status_and_down_run(netns_ok) -> None:
     bad = subprocess.run([PY, "-m", "deploy.netns", "up", "--hosts", "a", "--link", "a:x=1"],
                          cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "x" in bad.stderr
+    for relay in ("s1:actor", "s1:actor:abc", "s1::7447", "s1:actor:70000"):
+        bad = subprocess.run([PY, "-m", "deploy.netns", "up", "--hosts", "actor,s1", "--relay",
+                              relay], cwd=ROOT, capture_output=True, text=True, timeout=30)
+        assert bad.returncode == 2, bad.stderr
+        assert "expected HOST:TARGET:PORT" in bad.stderr and "Traceback" not in bad.stderr
 
 
 # ------------------------------------------------------------------ zenoh across hosts

@@ -116,10 +116,37 @@ def test_free_tcp_port_is_bindable() -> None:
 
 def test_a_missing_certificate_file_is_named_before_any_dialling(tmp_path) -> None:
     ca = tmp_path / "ca.crt"
-    ca.write_text("not checked here, only that it exists")
+    ca.write_text("-----BEGIN CERTIFICATE-----\n(the contents are zenoh's to check)\n")
     extra = {"transport/link/tls/root_ca_certificate": str(ca),
              "transport/link/tls/connect_certificate": str(tmp_path / "sensor.crt")}
     with pytest.raises(ZenohConfigError,
                        match=r"tls/connect_certificate: no such file .*sensor\.crt"):
         make_config(extra=extra)
     make_config(extra={"transport/link/tls/root_ca_certificate": str(ca)})  # present: fine
+
+
+def test_a_key_file_holding_a_certificate_is_named_before_any_dialling(tmp_path) -> None:
+    cert = tmp_path / "sensor.crt"
+    cert.write_text("-----BEGIN CERTIFICATE-----\nMIIB\n-----END CERTIFICATE-----\n")
+    key = tmp_path / "sensor.key"
+    key.write_text("-----BEGIN EC PRIVATE KEY-----\nMHc\n-----END EC PRIVATE KEY-----\n")
+    good = {"transport/link/tls/connect_certificate": str(cert),
+            "transport/link/tls/connect_private_key": str(key)}
+    make_config(extra=good)
+    swapped = {"transport/link/tls/connect_certificate": str(key),
+               "transport/link/tls/connect_private_key": str(cert)}
+    with pytest.raises(ZenohConfigError, match=r"connect_certificate: .* holds no PEM certificate"):
+        make_config(extra=swapped)
+    with pytest.raises(ZenohConfigError, match=r"connect_private_key: .* holds no PEM private key"):
+        make_config(extra={"transport/link/tls/connect_private_key": str(cert)})
+
+
+@pytest.mark.parametrize("key", ["connect", "listen"])
+def test_endpoints_written_in_a_json5_file_are_checked_too(tmp_path, key) -> None:
+    p = _write(tmp_path, f'{{ {key}: {{ endpoints: ["tcp/127.0.0.1"] }} }}')
+    where = rf"bad\.json5: {key}/endpoints: .*not tcp/HOST:PORT"
+    with pytest.raises(ZenohConfigError, match=where):
+        make_config(path=p)
+    per_mode = _write(tmp_path, f'{{ {key}: {{ endpoints: {{ peer: ["tcp/1.2.3.4:99999"] }} }} }}')
+    with pytest.raises(ZenohConfigError, match="port 0-65535"):
+        make_config(path=per_mode)

@@ -90,6 +90,14 @@ def test_router_command_serves_until_sigterm() -> None:
         router.wait(timeout=10)
 
 
+def test_router_command_refuses_a_malformed_listen_flag() -> None:
+    out = subprocess.run([sys.executable, "-m", "common.zenoh_bus", "deploy/router.json5",
+                          "--listen", "tcp/127.0.0.1"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 2 and "not tcp/HOST:PORT" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
 def _accepts(port: int) -> bool:
     with socket.socket() as s:
         return s.connect_ex(("127.0.0.1", port)) == 0
