@@ -23,7 +23,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_deploy_files_load_with_explicit_endpoints_and_no_multicast() -> None:
-    for name, mode in (("actor", "peer"), ("sensor", "peer"), ("router", "router")):
+    for name, mode in (("actor", "peer"), ("sensor", "peer"), ("router", "router"),
+                       ("client", "client")):
         c = make_config(path=ROOT / "deploy" / f"{name}.json5")
         assert get(c, "mode") == mode
         assert get(c, "scouting/multicast/enabled") is False
@@ -33,6 +34,8 @@ def test_deploy_files_load_with_explicit_endpoints_and_no_multicast() -> None:
     assert (
         get(make_config(path=ROOT / "deploy" / "sensor.json5"), "scouting/gossip/enabled") is False
     )
+    # behind a router nothing listens: the Actor's client file must not open 7447
+    assert get(make_config(path=ROOT / "deploy" / "client.json5"), "listen/endpoints") == []
 
 
 def test_config_layers_file_over_house_defaults_under_settings_and_extra(tmp_path) -> None:
