@@ -26,6 +26,9 @@ services:
   actor:
     <<: *tde
     hostname: actor
+    # Published so that Sensors on other machines can dial tls/<this host>:7447
+    # (docs/deployment.md); the Sensors here reach it on the compose network.
+    ports: ["7447:7447"]
     command: [actor, --config, /etc/tde/mission.toml,
               --zenoh-config, /etc/tde/zenoh/actor.json5, --out, /var/lib/tde/run]
     volumes:

@@ -63,8 +63,13 @@ subjectAltName=DNS:${name}${extra}
 CONF
     newkey "$out/$name.key"
     openssl req -new -key "$out/$name.key" -subj "/CN=$name" -out "$out/$name.csr"
-    openssl x509 -req -in "$out/$name.csr" -CA "$out/ca.crt" -CAkey "$out/ca.key" \
-        -CAcreateserial -days "$days" -sha256 -extfile "$ext" -out "$out/$name.crt" 2>/dev/null
+    if ! err="$(openssl x509 -req -in "$out/$name.csr" -CA "$out/ca.crt" -CAkey "$out/ca.key" \
+            -CAcreateserial -days "$days" -sha256 -extfile "$ext" -out "$out/$name.crt" 2>&1)"; then
+        rm -f "$out/$name.csr" "$out/$name.key" "$out/$name.crt"
+        echo "make_certs.sh: cannot sign '$spec' (check its SANs, e.g. IP:10.0.0.1 or DNS:host):" >&2
+        echo "$err" | grep -v '^\s*$' | head -5 >&2
+        exit 2
+    fi
     rm -f "$out/$name.csr" "$ext"
     echo "made $out/$name.crt (CN=$name, SAN DNS:${name}${extra})"
 done

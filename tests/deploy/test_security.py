@@ -150,6 +150,14 @@ def test_make_certs_issues_ca_signed_certificates(pki: Path) -> None:
     assert (pki / "sensor-1.key").stat().st_mode & 0o077 == 0  # keys are private
 
 
+def test_make_certs_refuses_a_bad_san_and_leaves_no_half_made_node(tmp_path) -> None:
+    out = subprocess.run(["bash", str(MAKE_CERTS), str(tmp_path), "actor=IP:999.1.1.1"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "cannot sign 'actor=IP:999.1.1.1'" in out.stderr and "bad ip address" in out.stderr
+    assert not (tmp_path / "actor.key").exists() and not (tmp_path / "actor.csr").exists()
+
+
 # ------------------------------------------------------------------ sessions
 def test_authorised_sensor_gets_in_and_receives_plans(pki: Path, buses) -> None:
     actor, port = listener(pki, "actor", "actor")
