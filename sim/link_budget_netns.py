@@ -82,8 +82,9 @@ def sensor_json5(actor_address: str) -> str:
 def netns_episode(grid: GridMap, params: Params, starts: Sequence[Cell],
                   setup: LinkSetup) -> LinkEpisode:
     """One episode with every Sensor's uplink shaped to ``setup.rate_kbps`` (None: unshaped)."""
-    from deploy.netns import EmulatedNetwork, LinkSpec
+    from deploy.netns import EmulatedNetwork, LinkSpec, check_support
 
+    check_support()  # before the temporary folder: refused runs leave nothing behind
     spec = LinkSpec() if setup.rate_kbps is None else LinkSpec(
         rate_kbit=float(setup.rate_kbps), queue_ms=1000 * setup.max_delay_s)
     hosts = ("actor", *(f"s{i}" for i in range(1, len(starts) + 1)))
