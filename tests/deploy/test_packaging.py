@@ -48,3 +48,13 @@ def test_a_refused_netns_link_budget_leaves_no_temporary_folder(monkeypatch) -> 
     with pytest.raises(NetnsUnavailableError, match="root"):
         netns_episode(GridMap(np.zeros((16, 16))), Params(), [(3, 3)], LinkSetup(rate_kbps=8))
     assert set(Path(tempfile.gettempdir()).glob("tde-lb-*")) == before
+
+
+@pytest.mark.parametrize("unit", ["tde-actor.service", "tde-sensor@.service"])
+def test_units_give_matplotlib_a_writable_cache(unit) -> None:
+    """Under ProtectSystem=strict the home folder is read-only: matplotlib must cache in the
+    unit's private /tmp, or every start logs cache warnings."""
+    lines = (ROOT / "deploy" / "systemd" / unit).read_text().splitlines()
+    env = " ".join(line.split("=", 1)[1] for line in lines if line.startswith("Environment="))
+    assert "ProtectSystem=strict" in lines and "PrivateTmp=yes" in lines
+    assert "MPLCONFIGDIR=/tmp/" in env and "MPLBACKEND=Agg" in env
