@@ -172,10 +172,13 @@ class Mission:
 
     def check(self) -> None:
         """Check what needs the map: start and goal free and connected, Sensor views fit."""
-        from common.maps import check_start_goal
+        from common.maps import MapError, check_start_goal
 
         grid, p = self.grid, self.params
-        check_start_goal(grid, p.start, p.goal, eps=p.eps, connectivity=p.connectivity)
+        try:
+            check_start_goal(grid, p.start, p.goal, eps=p.eps, connectivity=p.connectivity)
+        except MapError as e:  # name the mission file too: start/goal are [params] there
+            raise MissionError(f"{self.source}: [params] start/goal: {e}") from None
         from common.codebook import CodebookError, default_codebook
         from common.codec import check_codebook_fits
 

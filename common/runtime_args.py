@@ -103,9 +103,21 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
 def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
     """A ZenohBus (peer mode by default): json5 file < mission [network] < flags."""
     from common.zenoh_bus import ZenohBus, ZenohBusError, framing_bytes
-    from common.zenoh_config import ZenohSettings, apply, ephemeral_port, get, make_config
+    from common.zenoh_config import (
+        ZenohSettings,
+        apply,
+        check_endpoint,
+        ephemeral_port,
+        get,
+        make_config,
+    )
 
     net = mission.network
+    if not args.zenoh_config:  # the mission's endpoints, named as the file names them
+        for key, endpoints in (("actor_listen", net.actor_listen),
+                               ("sensor_connect", net.sensor_connect)):
+            for endpoint in endpoints:
+                check_endpoint(endpoint, f"{mission.source}: [network] {key}")
     if args.zenoh_config:
         listen, connect, lease = args.listen, args.connect, None
     elif role == "actor":

@@ -171,7 +171,8 @@ def test_checks_that_need_the_map(tmp_path) -> None:
     with pytest.raises(MissionError, match=r"Sensor 1 start \(1, 1\) is too close to the edge"):
         edge.check()
     off = Mission().override(sets=("goal=[100, 3]",))
-    with pytest.raises(MapError, match=r"goal \(100, 3\) is off"):
+    where = r"<defaults>: \[params\] start/goal: .*goal \(100, 3\) is off"
+    with pytest.raises(MissionError, match=where):
         off.check()
     missing = load_mission(write(tmp_path, "[mission]\nmap = 'nowhere.map'\n"))
     with pytest.raises(MapError, match=r"nowhere\.map"):

@@ -77,3 +77,20 @@ def test_an_actor_on_port_0_prints_the_port_it_bound(tmp_path) -> None:
     finally:
         p.terminate()
         p.communicate(timeout=30)
+
+
+@pytest.mark.parametrize(
+    ("body", "needle"),
+    [
+        ("[params]\nstart = [600, 29]\n", "[params] start/goal: "),
+        ('[network]\nsensor_connect = ["tcp/127.0.0.1"]\n', "[network] sensor_connect: "),
+        ('[network]\nactor_listen = ["tcp/0.0.0.0:99999"]\n', "[network] actor_listen: "),
+    ],
+)
+def test_a_bad_mission_field_is_named_with_its_file(tmp_path, body, needle) -> None:
+    mission = tmp_path / "m.toml"
+    mission.write_text("[mission]\nsensors = 1\n" + body)
+    for role in (["actor"], ["sensor", "--id", "1"]):
+        out = tde(*role, "--config", str(mission))
+        assert out.returncode == 2, out.stderr
+        assert f"{mission}: {needle}" in out.stderr and "Traceback" not in out.stderr
