@@ -58,6 +58,9 @@ class ActorStats:
     body_bits: Counter = field(default_factory=Counter)
     payload_bytes: Counter = field(default_factory=Counter)
     messages: Counter = field(default_factory=Counter)
+    # Sensors whose round-0 payload came from another start than the mission's: their
+    # reported start (both read the starts from the mission file, so they must agree)
+    start_mismatches: dict[int, Cell] = field(default_factory=dict)
 
 
 class ActorLogic:
@@ -85,6 +88,7 @@ class ActorLogic:
         self.position: Cell = params.start
         self.trajectory: list[Cell] = [params.start]
         self.sensor_positions: dict[int, Cell] = dict(sensor_starts or {})
+        self.sensor_starts: dict[int, Cell] = dict(sensor_starts or {})
         # the mission's Sensors (None: accept any id, e.g. when Sensors join unannounced)
         self.known: set[int] | None = set(sensor_starts) if sensor_starts is not None else None
         self.actions: dict[int, int] = {}
@@ -169,9 +173,22 @@ class ActorLogic:
         self.stats.body_bits[msg.sensor_id] += self.fmt.body_bits(ab.k)
         self.stats.payload_bytes[msg.sensor_id] += len(payload)
         self.stats.messages[msg.sensor_id] += 1
+        self._check_start(msg.sensor_id, msg.t, msg.position)
         self.sensor_positions[msg.sensor_id] = msg.position
         self.sensor_positions[msg.sensor_id] = self._moved(msg.position, msg.sensor_id)
         return Verdict.ACCEPTED
+
+    def _check_start(self, sid: int, t: int, position: Cell) -> None:
+        """Round 0 is sent from the Sensor's start, which the Actor read from the same
+        mission: a different one means the two processes read different missions (or a
+        vehicle that is not where the mission put it). The payload is still used, at the
+        position its header gives."""
+        expected = self.sensor_starts.get(sid)
+        if t == 0 and expected is not None and tuple(position) != tuple(expected):
+            self.stats.start_mismatches[sid] = tuple(position)
+            log.warning("actor: Sensor %d starts at %s, but the mission puts it at %s: do "
+                        "all processes read the same mission file (and --seed)?",
+                        sid, tuple(position), tuple(expected))
 
     def close_round(self) -> list[int]:
         """Add this round's accepted payloads to C^A_t, in sensor-id order; returns the ids."""

@@ -110,6 +110,8 @@ def runtime_extras(rt: ActorRuntime, span: float) -> dict[str, Any]:
             "round_wait_ms_median": 1e3 * statistics.median(spans) if spans else None,
             "communication_s": span,
             "missing_at_start": rt.missing_at_start,
+            "start_mismatches": {str(s): list(c) for s, c in
+                                 sorted(rt.logic.stats.start_mismatches.items())},
             "membership": rt.membership,
             "unknown_sender": up.unknown_sender,
             "receive_errors": up.receive_errors,

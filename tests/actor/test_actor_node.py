@@ -52,6 +52,20 @@ def test_position_follows_header_and_action() -> None:
     assert a.sensor_positions[1] == (6 + dr, 7 + dc)
 
 
+def test_a_round_0_payload_from_another_start_is_reported_and_still_used(caplog) -> None:
+    """Both processes read the Sensor starts from the mission: at round 0 they must agree."""
+    a = actor()  # the mission puts Sensor 1 at (5, 5)
+    assert a.receive("s/1", payload(1, 0, pos=(9, 4))) is Verdict.ACCEPTED
+    assert a.stats.start_mismatches == {1: (9, 4)}
+    assert "same mission file" in caplog.text
+    b = actor()
+    b.receive("s/1", payload(1, 0, pos=(5, 5)))
+    b.close_round()
+    b.plan(1, [1])
+    b.receive("s/1", payload(1, 1, pos=(12, 12)))  # later rounds: moves are the Sensor's
+    assert b.stats.start_mismatches == {}
+
+
 def test_plan_avoids_an_obstacle_the_actor_saw_when_everything_looks_blocked() -> None:
     """A coarse mean 0.75 > eps over the whole 7 x 7 map makes every route look blocked;
     the Actor has seen (0, 1) is a real obstacle and (1, 0) free."""
