@@ -19,6 +19,19 @@ from sim.vehicle.geo import GeoFrame
 
 ENDPOINT_SCHEMES = ("udpin", "udpout", "tcpin", "tcp")
 
+#: Physics step bounds, simulated seconds. Below 1 ms a point mass gains nothing (ArduPilot
+#: Copter's main loop runs at 400 Hz) and a real-time vehicle only falls behind.
+MIN_PHYSICS_DT_S = 1e-3
+MAX_PHYSICS_DT_S = 1.0
+#: Slowest message rate, Hz of simulated time (one message every ~17 simulated minutes).
+MIN_RATE_HZ = 1e-3
+#: Highest altitude fence above home, metres (with the home altitude bound of
+#: :mod:`sim.vehicle.geo`, altitudes stay far inside MAVLink's int32 millimetres).
+MAX_ALT_M = 10_000.0
+#: Largest speed-up of a real-time vehicle (simulated seconds per wall second). Beyond it
+#: the vehicle only lags (see ``Vehicle.service``); lockstep runs as fast as it can anyway.
+MAX_SPEEDUP = 10_000.0
+
 
 class VehicleError(TdeError, ValueError):
     """Bad vehicle configuration or endpoint; the message names the field."""
@@ -51,8 +64,11 @@ def signing_key_from_text(text: str) -> bytes:
 class VehicleConfig:
     """Everything a vehicle needs besides its endpoints and clock.
 
-    Rates are in Hz of simulated time; ``failsafe_timeout_s`` is in wall seconds
-    (None: no failsafe); ``max_alt_m`` is the altitude fence above home, metres."""
+    Rates are in Hz of simulated time (at least :data:`MIN_RATE_HZ`; at most one message
+    per physics step goes out); ``physics_dt_s`` is the physics step in simulated seconds,
+    in [:data:`MIN_PHYSICS_DT_S`, :data:`MAX_PHYSICS_DT_S`]; ``failsafe_timeout_s`` is in
+    wall seconds (None: no failsafe); ``max_alt_m`` is the altitude fence above home, metres,
+    in (0, :data:`MAX_ALT_M`]."""
 
     sysid: int = 1
     compid: int = 1
@@ -71,21 +87,42 @@ class VehicleConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and lo <= v <= hi):
                 raise VehicleError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
-        positive = ["physics_dt_s", "telemetry_hz", "heartbeat_hz", "max_alt_m"]
+        # (name, unit, lowest, highest); a lowest of 0 means "> 0"
+        bounds = [("physics_dt_s", "s", MIN_PHYSICS_DT_S, MAX_PHYSICS_DT_S),
+                  ("telemetry_hz", "Hz", MIN_RATE_HZ, math.inf),
+                  ("heartbeat_hz", "Hz", MIN_RATE_HZ, math.inf),
+                  ("max_alt_m", "m", 0.0, MAX_ALT_M)]
         if self.failsafe_timeout_s is not None:
-            positive.append("failsafe_timeout_s")
-        for name in positive:
+            bounds.append(("failsafe_timeout_s", "s", 0.0, math.inf))
+        for name, unit, lo, hi in bounds:
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise VehicleError(f"{name} must be a positive number, got {v!r}")
-        if self.physics_dt_s > 1.0:
-            raise VehicleError(f"physics_dt_s must be at most 1 s, got {self.physics_dt_s}")
+            ok = isinstance(v, int | float) and math.isfinite(v) and (v >= lo if lo else v > 0)
+            if not (ok and v <= hi):
+                raise VehicleError(f"{name} must be {_range_text(lo, hi, unit)}, got {v!r}")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise VehicleError(f"signing_key must be 32 bytes, got {len(self.signing_key)}")
 
     def interval_steps(self, hz: float) -> int:
         """Physics steps between two messages sent at ``hz`` (at least one)."""
         return max(1, round(1.0 / (hz * self.physics_dt_s)))
+
+
+def _range_text(lo: float, hi: float, unit: str) -> str:
+    if not math.isfinite(hi):
+        return f"a number of {unit} >= {lo:g}" if lo else f"a positive number of {unit}"
+    return f"a number of {unit} in [{lo:g}, {hi:g}]" if lo else \
+        f"a positive number of {unit} (at most {hi:g})"
+
+
+def check_speedup(factor: float) -> float:
+    """A real-time speed-up factor in (0, :data:`MAX_SPEEDUP`] (VehicleError naming
+    ``speedup`` otherwise)."""
+    ok = isinstance(factor, int | float) and not isinstance(factor, bool) \
+        and math.isfinite(factor) and 0 < factor <= MAX_SPEEDUP
+    if not ok:
+        raise VehicleError(f"speedup must be a positive number of simulated seconds per wall "
+                           f"second (at most {MAX_SPEEDUP:g}), got {factor!r}")
+    return float(factor)
 
 
 def check_endpoint(endpoint: str) -> tuple[str, str, int]:

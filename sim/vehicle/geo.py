@@ -25,6 +25,13 @@ Convention (the same one :mod:`common.grid` uses for cells)
 The geofence is the map edge: a horizontal NED point is inside when its cell
 is on the map (:meth:`GeoFrame.contains_ned`).
 
+Bounds. The map spans at most :data:`MAX_MAP_EXTENT_M` (100 km) along each axis
+(a flat-earth frame is no good beyond that, and it keeps every latitude and
+longitude of the map inside MAVLink's int32 degE7 fields even at 80 degrees of
+latitude), and the home altitude lies in [:data:`MIN_HOME_ALT_AMSL_M`,
+:data:`MAX_HOME_ALT_AMSL_M`] (the Dead Sea shore, -430 m, to above Everest; it
+keeps the int32 millimetre altitudes of GLOBAL_POSITION_INT far from overflow).
+
 Pure: no I/O, no transport imports.
 """
 
@@ -43,6 +50,12 @@ EARTH_RADIUS_M = 6_378_137.0
 DEFAULT_HOME_LAT_DEG = 33.7756
 DEFAULT_HOME_LON_DEG = -84.3963
 DEFAULT_HOME_ALT_AMSL_M = 290.0
+
+#: Largest side of the map, metres (``rows * cell_size_m`` and ``cols * cell_size_m``).
+MAX_MAP_EXTENT_M = 100_000.0
+#: Range of the home ground altitude, metres above mean sea level.
+MIN_HOME_ALT_AMSL_M = -1000.0
+MAX_HOME_ALT_AMSL_M = 10_000.0
 
 
 class GeoError(TdeError, ValueError):
@@ -76,6 +89,10 @@ class GeoFrame:
         if not (math.isfinite(self.cell_size_m) and self.cell_size_m > 0):
             raise GeoError(f"cell_size_m must be a positive number of metres, "
                            f"got {self.cell_size_m}")
+        if max(h, w) * self.cell_size_m > MAX_MAP_EXTENT_M:
+            raise GeoError(
+                f"cell_size_m {self.cell_size_m:g} m makes the {h}x{w} map "
+                f"{max(h, w) * self.cell_size_m:g} m across; at most {MAX_MAP_EXTENT_M:g} m")
         if not (math.isfinite(self.home_lat_deg) and -80.0 <= self.home_lat_deg <= 80.0):
             raise GeoError(
                 f"home_lat_deg must lie in [-80, 80] degrees (flat-earth frame), "
@@ -83,8 +100,11 @@ class GeoFrame:
             )
         if not (math.isfinite(self.home_lon_deg) and -180.0 <= self.home_lon_deg <= 180.0):
             raise GeoError(f"home_lon_deg must lie in [-180, 180] degrees, got {self.home_lon_deg}")
-        if not math.isfinite(self.home_alt_amsl_m):
-            raise GeoError(f"home_alt_amsl_m must be finite, got {self.home_alt_amsl_m}")
+        if not (math.isfinite(self.home_alt_amsl_m)
+                and MIN_HOME_ALT_AMSL_M <= self.home_alt_amsl_m <= MAX_HOME_ALT_AMSL_M):
+            raise GeoError(
+                f"home_alt_amsl_m must lie in [{MIN_HOME_ALT_AMSL_M:g}, "
+                f"{MAX_HOME_ALT_AMSL_M:g}] m above mean sea level, got {self.home_alt_amsl_m}")
         object.__setattr__(self, "map_shape", (int(h), int(w)))
         object.__setattr__(self, "home_cell", (int(r), int(c)))
 

@@ -51,9 +51,16 @@ class KinematicsError(TdeError, ValueError):
     """Invalid kinematic limits; the message names the field."""
 
 
+#: Largest speed limit, m/s: MAVLink reports velocities in int16 cm/s (at most 327.67 m/s).
+MAX_SPEED_MPS = 300.0
+#: Largest acceleration limit, m/s^2 (about 10 g, beyond any multicopter).
+MAX_ACCEL_MPS2 = 100.0
+
+
 @dataclass(frozen=True, kw_only=True)
 class KinematicLimits:
-    """Speed limits (m/s), acceleration limit (m/s^2) and arrival tolerance (m)."""
+    """Speed limits (m/s, each in (0, :data:`MAX_SPEED_MPS`]), acceleration limit (m/s^2,
+    in (0, :data:`MAX_ACCEL_MPS2`]) and arrival tolerance (m)."""
 
     max_speed_mps: float = 5.0
     max_climb_mps: float = 2.5
@@ -62,11 +69,16 @@ class KinematicLimits:
     arrive_tol_m: float = 0.01
 
     def __post_init__(self) -> None:
-        for name in ("max_speed_mps", "max_climb_mps", "max_descent_mps", "max_accel_mps2",
-                     "arrive_tol_m"):
+        for name, unit, top in (("max_speed_mps", "m/s", MAX_SPEED_MPS),
+                                ("max_climb_mps", "m/s", MAX_SPEED_MPS),
+                                ("max_descent_mps", "m/s", MAX_SPEED_MPS),
+                                ("max_accel_mps2", "m/s^2", MAX_ACCEL_MPS2),
+                                ("arrive_tol_m", "m", math.inf)):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise KinematicsError(f"{name} must be a positive number, got {value!r}")
+            if not (isinstance(value, int | float) and math.isfinite(value) and 0 < value <= top):
+                limit = f" (at most {top:g})" if math.isfinite(top) else ""
+                raise KinematicsError(
+                    f"{name} must be a positive number of {unit}{limit}, got {value!r}")
 
 
 @dataclass(frozen=True)

@@ -48,7 +48,7 @@ from sim.vehicle import kinematics as kin
 from sim.vehicle.commands import MAV_CMD_TDE_STEP as MAV_CMD_TDE_STEP  # re-exported
 from sim.vehicle.commands import CommandHandler
 from sim.vehicle.config import ENDPOINT_SCHEMES as ENDPOINT_SCHEMES  # re-exported
-from sim.vehicle.config import VehicleConfig, VehicleError, check_endpoint
+from sim.vehicle.config import VehicleConfig, VehicleError, check_endpoint, check_speedup
 from sim.vehicle.config import signing_key_from_text as signing_key_from_text  # re-exported
 from sim.vehicle.telemetry import Telemetry
 
@@ -70,12 +70,11 @@ class Clock(Protocol):
 
 
 class WallClock:
-    """Real time sped up: ``now() = factor * (wall seconds since creation)``."""
+    """Real time sped up: ``now() = factor * (wall seconds since creation)``; ``factor`` is
+    simulated seconds per wall second, in (0, :data:`~sim.vehicle.config.MAX_SPEEDUP`]."""
 
     def __init__(self, factor: float = 1.0) -> None:
-        if not (math.isfinite(factor) and factor > 0):
-            raise VehicleError(f"speed-up factor must be a positive number, got {factor}")
-        self.factor = float(factor)
+        self.factor = check_speedup(factor)
         self._t0 = time.monotonic()
 
     def now(self) -> float:

@@ -1,0 +1,97 @@
+"""Physical bounds of the vehicle's settings: every value the configuration accepts can be
+flown and reported in MAVLink's fixed-width fields; values beyond the bounds are refused
+where they are defined, naming the field."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from vehicle.mavlink_helpers import config, ml
+
+from sim.vehicle import kinematics as kin
+from sim.vehicle.config import MAX_ALT_M, MAX_SPEEDUP, VehicleConfig, VehicleError
+from sim.vehicle.geo import MAX_MAP_EXTENT_M, GeoError, GeoFrame
+from sim.vehicle.mavlink_vehicle import ManualClock, Vehicle, WallClock
+from sim.vehicle.telemetry import STREAM_ORDER
+
+# -- refused beyond the bounds ----------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [
+    ({"home_alt_amsl_m": 3e6}, "home_alt_amsl_m"), ({"home_alt_amsl_m": -1001.0}, "home_alt"),
+    ({"home_alt_amsl_m": math.inf}, "home_alt"), ({"cell_size_m": 200_000.0}, "cell_size_m"),
+    ({"map_shape": (20_001, 1), "cell_size_m": 5.0}, "100000 m"),
+])
+def test_geo_frame_bounds(kwargs, field) -> None:
+    with pytest.raises(GeoError, match=field):
+        GeoFrame(**kwargs)
+
+
+def test_geo_frame_bounds_are_inclusive() -> None:
+    GeoFrame(home_alt_amsl_m=10_000.0)
+    GeoFrame(home_alt_amsl_m=-1000.0)
+    GeoFrame(map_shape=(20_000, 1), cell_size_m=5.0)  # exactly 100 km
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [
+    ({"max_speed_mps": 301.0}, "max_speed_mps"), ({"max_climb_mps": 1e6}, "max_climb_mps"),
+    ({"max_descent_mps": 400.0}, "max_descent_mps"), ({"max_accel_mps2": 1e6}, "max_accel"),
+    ({"max_speed_mps": -1.0}, "max_speed_mps must be a positive number of m/s"),
+])
+def test_kinematic_limit_bounds(kwargs, field) -> None:
+    with pytest.raises(kin.KinematicsError, match=field):
+        kin.KinematicLimits(**kwargs)
+
+
+@pytest.mark.parametrize(("kwargs", "field"), [
+    ({"max_alt_m": 1e7}, "max_alt_m"), ({"max_alt_m": 10_000.5}, "max_alt_m"),
+    ({"physics_dt_s": 1e-320}, "physics_dt_s"), ({"physics_dt_s": 1e-5}, "physics_dt_s"),
+    ({"physics_dt_s": 1.5}, "physics_dt_s"), ({"heartbeat_hz": 1e-320}, "heartbeat_hz"),
+    ({"telemetry_hz": 1e-4}, "telemetry_hz"), ({"telemetry_hz": math.nan}, "telemetry_hz"),
+])
+def test_vehicle_config_bounds(kwargs, field) -> None:
+    with pytest.raises(VehicleError, match=field):
+        VehicleConfig(**kwargs)
+
+
+def test_slowest_rates_and_shortest_step_are_accepted() -> None:
+    cfg = VehicleConfig(physics_dt_s=1e-3, heartbeat_hz=1e-3, telemetry_hz=1e-3)
+    assert cfg.interval_steps(cfg.heartbeat_hz) == 1_000_000
+
+
+@pytest.mark.parametrize("factor", [1e20, MAX_SPEEDUP * 1.001, 0.0, -1.0, math.nan, math.inf])
+def test_speedup_is_capped(factor) -> None:
+    with pytest.raises(VehicleError, match="speedup"):
+        WallClock(factor)
+    assert WallClock(MAX_SPEEDUP).factor == MAX_SPEEDUP
+
+
+# -- at the bounds every message still encodes --------------------------------------------------
+
+
+@pytest.mark.mavlink
+@pytest.mark.parametrize(("lat", "lon", "home"), [(-80.0, 180.0, "nw"), (80.0, -180.0, "se")])
+def test_every_message_encodes_at_the_extremes(lat, lon, home) -> None:
+    """The largest map at 80 degrees of latitude on the antimeridian, the highest home and
+    fence, the fastest limits, the far corner at full speed: nothing overflows."""
+    rows = int(MAX_MAP_EXTENT_M / 1000.0)
+    home_cell, far = ((0, 0), (rows - 1, rows - 1)) if home == "nw" \
+        else ((rows - 1, rows - 1), (0, 0))
+    geo = GeoFrame(map_shape=(rows, rows), home_cell=home_cell, cell_size_m=1000.0,
+                   home_lat_deg=lat, home_lon_deg=lon, home_alt_amsl_m=10_000.0)
+    limits = kin.KinematicLimits(max_speed_mps=300.0, max_climb_mps=300.0,
+                                 max_descent_mps=300.0, max_accel_mps2=100.0)
+    v = Vehicle(config(geo=geo, limits=limits, max_alt_m=MAX_ALT_M), ["udpin:127.0.0.1:0"],
+                ManualClock())
+    try:
+        position = (*geo.cell_to_ned(far), -MAX_ALT_M)
+        body = kin.KinematicState(position=position, velocity=(300.0, -300.0, 300.0))
+        v.state = kin.CopterState(body=body, mode=kin.CopterMode.GUIDED, armed=True,
+                                  airborne=True, target=position)
+        for msgid in (*STREAM_ORDER, ml.MAVLINK_MSG_ID_HOME_POSITION,
+                      ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION):
+            assert v.telemetry.send(msgid)
+        assert abs(geo.ned_to_latlon(*position[:2])[1]) > 180.0  # past the antimeridian
+    finally:
+        v.close()
