@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -41,6 +42,28 @@ SETTINGS: dict[str, tuple[str, Any, str]] = {
     "home_alt": ("float", 290.0, "home ground altitude above mean sea level, m"),
     "signing_key": ("str", None, "MAVLink 2 signing key: 64 hex digits or a passphrase"),
 }
+
+
+#: The flag that sets each field of VehicleConfig, GeoFrame and KinematicLimits (and the
+#: speed-up): errors from building the configuration name the flag, not the field.
+FLAG_OF_FIELD = {
+    "sysid": "--id", "speedup": "--speedup", "physics_dt_s": "--physics-dt",
+    "telemetry_hz": "--telemetry-hz", "heartbeat_hz": "--heartbeat-hz",
+    "failsafe_timeout_s": "--failsafe", "max_alt_m": "--max-alt",
+    "max_speed_mps": "--max-speed", "max_climb_mps": "--max-climb",
+    "max_descent_mps": "--max-descent", "max_accel_mps2": "--max-accel",
+    "map_shape": "--map-shape", "home_cell": "--home-cell", "cell_size_m": "--cell-size",
+    "home_lat_deg": "--home-lat", "home_lon_deg": "--home-lon", "home_alt_amsl_m": "--home-alt",
+}
+
+
+def _flag_error(e: TdeError) -> UserError:
+    """``e`` ("FIELD must be ...") as a UserError naming the flag ("--FLAG: must be ...")."""
+    text = str(e)
+    for name, flag in FLAG_OF_FIELD.items():
+        if text.startswith(name + " "):
+            return UserError(f"{flag}: {text[len(name) + 1:]}")
+    return UserError(text)
 
 
 def _pair(text: str) -> tuple[int, int]:
@@ -117,26 +140,35 @@ def load_settings(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def build_config(sysid: int, s: dict[str, Any]) -> Any:
-    """A :class:`VehicleConfig` from merged settings (errors name the setting)."""
+    """A :class:`VehicleConfig` from merged settings; a UserError naming the flag (the
+    ``[vehicle]`` key is the flag's name with ``_``) when a value is out of range. The
+    speed-up, which is the clock's, is checked here too."""
+    from sim.vehicle.config import check_speedup
     from sim.vehicle.geo import GeoFrame
     from sim.vehicle.kinematics import KinematicLimits
     from sim.vehicle.mavlink_vehicle import VehicleConfig, signing_key_from_text
 
-    geo = GeoFrame(map_shape=s["map_shape"], home_cell=s["home_cell"], cell_size_m=s["cell_size"],
-                   home_lat_deg=s["home_lat"], home_lon_deg=s["home_lon"],
-                   home_alt_amsl_m=s["home_alt"])
-    limits = KinematicLimits(max_speed_mps=s["max_speed"], max_climb_mps=s["max_climb"],
-                             max_descent_mps=s["max_descent"], max_accel_mps2=s["max_accel"])
-    key = s["signing_key"]
-    if not s["failsafe"] >= 0:  # also NaN
-        raise UserError(f"failsafe must be >= 0 s (0: off), got {s['failsafe']!r}")
-    return VehicleConfig(
-        sysid=sysid, geo=geo, limits=limits, physics_dt_s=s["physics_dt"],
-        telemetry_hz=s["telemetry_hz"], heartbeat_hz=s["heartbeat_hz"],
-        failsafe_timeout_s=s["failsafe"] if s["failsafe"] > 0 else None,
-        lockstep=s["lockstep"], max_alt_m=s["max_alt"],
-        signing_key=signing_key_from_text(key) if key is not None else None,
-    )
+    failsafe = s["failsafe"]
+    if not (math.isfinite(failsafe) and failsafe >= 0):  # also NaN
+        raise UserError(f"--failsafe: must be a number of wall seconds >= 0 (0: off), "
+                        f"got {failsafe!r}")
+    try:
+        check_speedup(s["speedup"])
+        geo = GeoFrame(map_shape=s["map_shape"], home_cell=s["home_cell"],
+                       cell_size_m=s["cell_size"], home_lat_deg=s["home_lat"],
+                       home_lon_deg=s["home_lon"], home_alt_amsl_m=s["home_alt"])
+        limits = KinematicLimits(max_speed_mps=s["max_speed"], max_climb_mps=s["max_climb"],
+                                 max_descent_mps=s["max_descent"], max_accel_mps2=s["max_accel"])
+        key = s["signing_key"]
+        return VehicleConfig(
+            sysid=sysid, geo=geo, limits=limits, physics_dt_s=s["physics_dt"],
+            telemetry_hz=s["telemetry_hz"], heartbeat_hz=s["heartbeat_hz"],
+            failsafe_timeout_s=failsafe if failsafe > 0 else None,
+            lockstep=s["lockstep"], max_alt_m=s["max_alt"],
+            signing_key=signing_key_from_text(key) if key is not None else None,
+        )
+    except TdeError as e:
+        raise _flag_error(e) from None
 
 
 def run(args: argparse.Namespace) -> int:

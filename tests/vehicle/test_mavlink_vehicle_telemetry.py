@@ -285,10 +285,10 @@ def test_cli_refuses_an_empty_signing_key_rather_than_fly_unsigned(tmp_path, cap
 
 def test_cli_rejects_a_negative_failsafe(capsys) -> None:
     assert main(["--id", "1", "--mavlink", "udpin:127.0.0.1:0", "--failsafe", "-1"]) == 2
-    assert "failsafe must be >= 0" in capsys.readouterr().err
+    assert "--failsafe: must be a number of wall seconds >= 0" in capsys.readouterr().err
 
 
 def test_cli_rejects_a_bad_home_cell(capsys) -> None:
     assert main(["--id", "1", "--mavlink", "udpin:127.0.0.1:0", "--home-cell", "70,0"]) == 2
-    assert "home_cell" in capsys.readouterr().err
+    assert "--home-cell: (70, 0) is not a cell" in capsys.readouterr().err
 

@@ -5,11 +5,14 @@ where they are defined, naming the field."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import pytest
 from vehicle.mavlink_helpers import config, ml
 
 from sim.vehicle import kinematics as kin
+from sim.vehicle.cli import main
 from sim.vehicle.config import MAX_ALT_M, MAX_SPEEDUP, VehicleConfig, VehicleError
 from sim.vehicle.geo import MAX_MAP_EXTENT_M, GeoError, GeoFrame
 from sim.vehicle.mavlink_vehicle import ManualClock, Vehicle, WallClock
@@ -95,3 +98,49 @@ def test_every_message_encodes_at_the_extremes(lat, lon, home) -> None:
         assert abs(geo.ned_to_latlon(*position[:2])[1]) > 180.0  # past the antimeridian
     finally:
         v.close()
+
+
+# -- `tde vehicle`: errors name the flag -------------------------------------------------------
+
+BASE = ["--mavlink", "udpin:127.0.0.1:0"]
+
+
+@pytest.mark.parametrize(("flags", "message"), [
+    (["--id", "0"], "--id: must be an integer in [1, 255], got 0"),
+    (["--speedup", "nan"], "--speedup: must be a positive number"),
+    (["--speedup", "1e20"], "(at most 10000), got 1e+20"),
+    (["--max-speed", "-1"], "--max-speed: must be a positive number of m/s (at most 300), got -1"),
+    (["--max-climb", "1e6"], "--max-climb: must be"),
+    (["--max-accel", "1e6"], "--max-accel: must be a positive number of m/s^2"),
+    (["--max-alt", "1e7"], "--max-alt: must be a positive number of m (at most 10000)"),
+    (["--failsafe", "inf"], "--failsafe: must be a number of wall seconds >= 0"),
+    (["--heartbeat-hz", "1e-320"], "--heartbeat-hz: must be a number of Hz >= 0.001"),
+    (["--telemetry-hz", "0"], "--telemetry-hz: must be"),
+    (["--physics-dt", "1e-320"], "--physics-dt: must be a number of s in [0.001, 1]"),
+    (["--physics-dt", "1e-5"], "--physics-dt:"),
+    (["--home-alt", "3e6"], "--home-alt: must lie in [-1000, 10000] m"),
+    (["--home-lat", "85"], "--home-lat: must lie in [-80, 80]"),
+    (["--cell-size", "200000"], "--cell-size: 200000 m makes the 64x64 map"),
+    (["--map-shape", "0,3"], "--map-shape: must be two positive integers"),
+])
+def test_cli_errors_name_the_flag(capsys, flags, message) -> None:
+    argv = ["--id", "1", *BASE, *flags] if flags[0] != "--id" else [*flags, *BASE]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"tde vehicle: error: {flags[0]}: ") and message in err
+
+
+def test_cli_config_file_errors_name_the_flag_too(tmp_path, capsys) -> None:
+    cfg = tmp_path / "v.toml"
+    cfg.write_text("[vehicle]\nmax_speed = -1.0\n")
+    assert main(["--id", "1", *BASE, "--config", str(cfg)]) == 2
+    assert "--max-speed: must be a positive number of m/s" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flags", [["--heartbeat-hz", "1e-320"], ["--physics-dt", "1e-320"],
+                                   ["--speedup", "1e20"], ["--home-alt", "3e6"]])
+def test_cli_process_exits_2_without_a_traceback(flags) -> None:
+    out = subprocess.run([sys.executable, "-m", "sim.vehicle.cli", "--id", "1", *BASE, *flags],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out.stderr
+    assert flags[0] + ":" in out.stderr and "Traceback" not in out.stderr
