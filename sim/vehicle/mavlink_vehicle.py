@@ -2,6 +2,8 @@
 
 The flight itself is :mod:`sim.vehicle.kinematics` (pure); this module only turns
 MAVLink messages into transitions of that model, streams telemetry and keeps time.
+The clocks are :mod:`sim.vehicle.clocks`, opening the endpoints :mod:`sim.vehicle.links`
+(both re-exported here).
 The configuration (:class:`VehicleConfig`, :func:`check_endpoint`,
 :func:`signing_key_from_text`, :class:`VehicleError`) is validated in
 :mod:`sim.vehicle.config` and re-exported here.
@@ -36,114 +38,29 @@ import contextlib
 import logging
 import math
 import select
-import socket
-import time
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 from pymavlink import mavutil
 
 from sim.vehicle import kinematics as kin
+from sim.vehicle.clocks import Clock as Clock  # re-exported
+from sim.vehicle.clocks import ManualClock as ManualClock  # re-exported
+from sim.vehicle.clocks import WallClock
 from sim.vehicle.commands import MAV_CMD_TDE_STEP as MAV_CMD_TDE_STEP  # re-exported
 from sim.vehicle.commands import CommandHandler
 from sim.vehicle.config import ENDPOINT_SCHEMES as ENDPOINT_SCHEMES  # re-exported
-from sim.vehicle.config import VehicleConfig, VehicleError, check_endpoint, check_speedup
+from sim.vehicle.config import VehicleConfig, VehicleError
+from sim.vehicle.config import check_endpoint as check_endpoint  # re-exported
 from sim.vehicle.config import signing_key_from_text as signing_key_from_text  # re-exported
+from sim.vehicle.links import bound_endpoint as bound_endpoint  # re-exported
+from sim.vehicle.links import open_link as open_link  # re-exported
+from sim.vehicle.links import reap_closed_tcp
 from sim.vehicle.telemetry import Telemetry
 
 ml: Any = mavutil.mavlink
 log = logging.getLogger("tde.vehicle")
-
-# -- clocks --------------------------------------------------------------------------
-
-
-class Clock(Protocol):
-    """Simulated time source. ``now()`` and ``sleep()`` are in simulated seconds;
-    ``factor`` is simulated seconds per wall second."""
-
-    factor: float
-
-    def now(self) -> float: ...
-
-    def sleep(self, seconds: float) -> None: ...
-
-
-class WallClock:
-    """Real time sped up: ``now() = factor * (wall seconds since creation)``; ``factor`` is
-    simulated seconds per wall second, in (0, :data:`~sim.vehicle.config.MAX_SPEEDUP`]."""
-
-    def __init__(self, factor: float = 1.0) -> None:
-        self.factor = check_speedup(factor)
-        self._t0 = time.monotonic()
-
-    def now(self) -> float:
-        return self.factor * (time.monotonic() - self._t0)
-
-    def sleep(self, seconds: float) -> None:
-        time.sleep(max(0.0, seconds) / self.factor)
-
-
-class ManualClock:
-    """A clock that only moves when told to (tests): ``sleep`` advances it at once."""
-
-    def __init__(self, start: float = 0.0, factor: float = 1.0) -> None:
-        self.factor = float(factor)
-        self._t = float(start)
-
-    def now(self) -> float:
-        return self._t
-
-    def sleep(self, seconds: float) -> None:
-        self._t += max(0.0, seconds)
-
-
-# -- links ------------------------------------------------------------------------------
-
-
-def open_link(endpoint: str, *, sysid: int, compid: int, signing_key: bytes | None,
-              link_id: int = 0) -> Any:
-    """Open one pymavlink connection (``udpin``/``tcpin`` bind; port 0 picks a free one)."""
-    check_endpoint(endpoint)
-    try:
-        conn = mavutil.mavlink_connection(
-            endpoint, source_system=sysid, source_component=compid, autoreconnect=True,
-            udp_timeout=10.0,
-        )
-    except OSError as e:
-        raise VehicleError(f"endpoint {endpoint!r}: cannot open: {e}") from None
-    if signing_key is not None:
-        conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=None,
-                           link_id=link_id)
-    return conn
-
-
-def bound_endpoint(conn: Any, endpoint: str) -> str:
-    """The endpoint as actually bound (resolves port 0 of ``udpin``/``tcpin``)."""
-    scheme, _, _ = check_endpoint(endpoint)
-    attr = {"udpin": "port", "tcpin": "listen"}.get(scheme)
-    sock = getattr(conn, attr, None) if attr else None
-    if sock is None:
-        return endpoint
-    host, port = sock.getsockname()[:2]
-    return f"{scheme}:{host}:{port}"
-
-
-def _reap_closed_tcp(conn: Any) -> None:
-    """pymavlink's ``tcpin`` never notices a client that hung up; free the slot."""
-    if not isinstance(conn, mavutil.mavtcpin) or conn.port is None:
-        return
-    try:
-        data = conn.port.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT)
-    except BlockingIOError:
-        return
-    except OSError:
-        data = b""
-    if data == b"":
-        conn.port.close()
-        conn.port = None
-        conn.fd = conn.listen.fileno()
-
 
 @dataclass
 class VehicleStats:
@@ -231,7 +148,7 @@ class Vehicle:
         """Read and handle every message waiting on every link (non-blocking)."""
         handled = 0
         for conn in self.links:
-            _reap_closed_tcp(conn)
+            reap_closed_tcp(conn)
             for msg in self._read(conn, max_messages):
                 handled += 1
                 self._dispatch(conn, msg)

@@ -1,0 +1,59 @@
+"""Opening the vehicle's MAVLink endpoints with pymavlink: :func:`open_link`, the endpoint
+as bound (:func:`bound_endpoint`), and freeing a ``tcpin`` slot whose client hung up."""
+
+from __future__ import annotations
+
+import os
+
+os.environ["MAVLINK20"] = "1"  # must precede the pymavlink import
+
+import socket
+from typing import Any
+
+from pymavlink import mavutil
+
+from sim.vehicle.config import VehicleError, check_endpoint
+
+
+def open_link(endpoint: str, *, sysid: int, compid: int, signing_key: bytes | None,
+              link_id: int = 0) -> Any:
+    """Open one pymavlink connection (``udpin``/``tcpin`` bind; port 0 picks a free one)."""
+    check_endpoint(endpoint)
+    try:
+        conn = mavutil.mavlink_connection(
+            endpoint, source_system=sysid, source_component=compid, autoreconnect=True,
+            udp_timeout=10.0,
+        )
+    except OSError as e:
+        raise VehicleError(f"endpoint {endpoint!r}: cannot open: {e}") from None
+    if signing_key is not None:
+        conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=None,
+                           link_id=link_id)
+    return conn
+
+
+def bound_endpoint(conn: Any, endpoint: str) -> str:
+    """The endpoint as actually bound (resolves port 0 of ``udpin``/``tcpin``)."""
+    scheme, _, _ = check_endpoint(endpoint)
+    attr = {"udpin": "port", "tcpin": "listen"}.get(scheme)
+    sock = getattr(conn, attr, None) if attr else None
+    if sock is None:
+        return endpoint
+    host, port = sock.getsockname()[:2]
+    return f"{scheme}:{host}:{port}"
+
+
+def reap_closed_tcp(conn: Any) -> None:
+    """pymavlink's ``tcpin`` never notices a client that hung up; free the slot."""
+    if not isinstance(conn, mavutil.mavtcpin) or conn.port is None:
+        return
+    try:
+        data = conn.port.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT)
+    except BlockingIOError:
+        return
+    except OSError:
+        data = b""
+    if data == b"":
+        conn.port.close()
+        conn.port = None
+        conn.fd = conn.listen.fileno()
