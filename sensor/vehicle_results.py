@@ -84,7 +84,7 @@ class MoveResult:
 class VehicleTelemetry:
     """The latest telemetry heard from the vehicle (NED metres, m/s, vehicle ms)."""
 
-    time_boot_ms: int = -1
+    time_boot_ms: int = -1  # unwrapped past 2^32 ms (sensor.vehicle_telemetry)
     ned: tuple[float, float, float] | None = None
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
     lat_lon: tuple[float, float] | None = None

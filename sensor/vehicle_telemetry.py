@@ -29,21 +29,41 @@ AT_REST_MPS = 0.1
 
 Target = tuple[float | None, float | None, float]
 
+#: ``time_boot_ms`` is a uint32: it wraps every 2^32 ms (49.7 days of vehicle time).
+TIME_BOOT_WRAP_MS = 2**32
+
+
+def unwrap_time_boot_ms(latest_ms: int, raw_ms: int) -> int:
+    """``raw_ms`` (a uint32 ``time_boot_ms``) as milliseconds that never wrap: the value
+    congruent to it modulo 2^32 nearest ``latest_ms`` (the unwrapped time heard last;
+    negative: nothing heard yet, ``raw_ms`` as it is)."""
+    if latest_ms < 0:
+        return raw_ms
+    t = latest_ms - latest_ms % TIME_BOOT_WRAP_MS + raw_ms
+    if t < latest_ms - TIME_BOOT_WRAP_MS // 2:
+        t += TIME_BOOT_WRAP_MS
+    elif t > latest_ms + TIME_BOOT_WRAP_MS // 2:
+        t -= TIME_BOOT_WRAP_MS
+    return t
+
 
 def absorb_telemetry(t: VehicleTelemetry, msg: Any, wall_s: float) -> bool:
     """Update ``t`` from one position or HEARTBEAT message received at monotonic ``wall_s``.
 
     GLOBAL_POSITION_INT's 1e-7 degrees and millimetres become degrees and metres;
-    ``time_boot_ms`` never goes back. False (``t`` untouched) for any other message."""
+    ``time_boot_ms`` never goes back and is unwrapped past 2^32 ms
+    (:func:`unwrap_time_boot_ms`). False (``t`` untouched) for any other message."""
     mtype = msg.get_type()
     if mtype == "LOCAL_POSITION_NED":
         t.ned, t.velocity = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
-        t.time_boot_ms = max(t.time_boot_ms, msg.time_boot_ms)
+        t.time_boot_ms = max(t.time_boot_ms, unwrap_time_boot_ms(t.time_boot_ms,
+                                                                  msg.time_boot_ms))
         t.position_samples += 1
         t.last_position_wall = wall_s
     elif mtype == "GLOBAL_POSITION_INT":
         t.lat_lon, t.relative_alt_m = (msg.lat * 1e-7, msg.lon * 1e-7), msg.relative_alt / 1e3
-        t.time_boot_ms = max(t.time_boot_ms, msg.time_boot_ms)
+        t.time_boot_ms = max(t.time_boot_ms, unwrap_time_boot_ms(t.time_boot_ms,
+                                                                  msg.time_boot_ms))
         t.last_position_wall = wall_s
     elif mtype == "HEARTBEAT":
         t.mode, t.system_status = msg.custom_mode, msg.system_status

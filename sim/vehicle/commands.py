@@ -5,7 +5,8 @@ own, ``target_component`` 0 or its own) is answered with exactly one COMMAND_ACK
 
 * ``MAV_RESULT_ACCEPTED``: executed;
 * ``MAV_RESULT_DENIED``: a parameter is invalid or out of range (NaN, bad mode number,
-  altitude outside (0, max_alt_m], a target outside the geofence, unknown message id);
+  altitude outside (0, max_alt_m], a target outside the geofence, unknown message id, a
+  TDE_STEP past :data:`MAX_LOCKSTEP_MS`);
 * ``MAV_RESULT_FAILED``: valid, but not possible in the vehicle's state (arm in LAND,
   takeoff when not armed, a target when not in GUIDED, ...);
 * ``MAV_RESULT_UNSUPPORTED``: unknown command id.
@@ -44,6 +45,9 @@ ml: Any = mavutil.mavlink
 MAV_CMD_TDE_STEP = 31010  # MAV_CMD_USER_1
 #: Largest single lockstep advance, simulated seconds.
 MAX_STEP_S = 3600.0
+#: Latest lockstep clock, ms: TDE_STEP's ack carries time_boot_ms in the int32
+#: ``result_param2`` (24.8 simulated days); a step past it is DENIED.
+MAX_LOCKSTEP_MS = 2**31 - 1
 #: ArduPilot's magic ARM_DISARM param2 that forces a disarm in the air.
 FORCE_DISARM_MAGIC = 21196
 _RESULT_OF = {kin.RefusalKind.DENIED: ml.MAV_RESULT_DENIED,
@@ -274,7 +278,13 @@ class CommandHandler:
         seconds = c.params[0]
         if not (math.isfinite(seconds) and 0.0 <= seconds <= MAX_STEP_S):
             return self._deny(f"TDE_STEP seconds {seconds:g} outside [0, {MAX_STEP_S:g}]")
-        self.v.advance_steps(round(seconds / self.v.config.physics_dt_s))
+        dt = self.v.config.physics_dt_s
+        n = round(seconds / dt)
+        end_ms = round((self.v.steps + n) * dt * 1000.0)
+        if end_ms > MAX_LOCKSTEP_MS:
+            return self._deny(f"TDE_STEP to {end_ms} ms is past the {MAX_LOCKSTEP_MS} ms "
+                              f"(24.8 days) an ack can carry; restart the vehicle")
+        self.v.advance_steps(n)
         return Reply(ml.MAV_RESULT_ACCEPTED, self.v.time_boot_ms)
 
     # -- other messages ----------------------------------------------------------------------

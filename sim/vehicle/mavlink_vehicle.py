@@ -10,7 +10,8 @@ The configuration (:class:`VehicleConfig`, :func:`check_endpoint`,
 The message set and the COMMAND_ACK results are listed in ``docs/vehicle.md``.
 
 Time. Simulated time advances in fixed physics steps of ``physics_dt_s``; the
-step counter ``k`` is the vehicle's clock (``time_boot_ms = k * dt``) and every
+step counter ``k`` is the vehicle's clock (``time_boot_ms = k * dt`` in ms, modulo
+2^32 as the uint32 field and ArduPilot's ``millis()`` wrap) and every
 periodic message is sent on steps that are multiples of its interval, so the
 telemetry is a function of the step counter and the commands only.
 
@@ -38,7 +39,9 @@ import contextlib
 import logging
 import math
 import select
+import struct
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -62,6 +65,13 @@ from sim.vehicle.telemetry import Telemetry
 ml: Any = mavutil.mavlink
 log = logging.getLogger("tde.vehicle")
 
+#: MAVLink's ``time_boot_ms`` fields are uint32: they wrap every 2^32 ms (49.7 days), as
+#: ArduPilot's ``millis()`` does.
+TIME_BOOT_WRAP_MS = 2**32
+#: What pymavlink raises for a value that does not fit its field (never fatal).
+ENCODING_ERRORS = (struct.error, OverflowError, ValueError, TypeError, ml.MAVError)
+
+
 @dataclass
 class VehicleStats:
     """Counters the vehicle keeps of what it heard and what it refused."""
@@ -77,6 +87,8 @@ class VehicleStats:
     accepted_targets: int = 0
     failsafes: int = 0
     acks: Counter[str] = field(default_factory=Counter)
+    #: Messages dropped because a value did not fit its field, per message type.
+    send_errors: Counter[str] = field(default_factory=Counter)
 
 
 # -- the vehicle -------------------------------------------------------------------------
@@ -98,6 +110,7 @@ class Vehicle:
         self.stats = VehicleStats()
         self.steps = 0
         self._last_heard = self.clock.now()
+        self._handler_errors_logged: set[str] = set()
         self.links: list[Any] = []
         try:
             for i, ep in enumerate(endpoints):
@@ -118,7 +131,8 @@ class Vehicle:
 
     @property
     def time_boot_ms(self) -> int:
-        return round(self.steps * self.config.physics_dt_s * 1000.0)
+        """Simulated milliseconds since start, modulo :data:`TIME_BOOT_WRAP_MS` (uint32)."""
+        return round(self.steps * self.config.physics_dt_s * 1000.0) % TIME_BOOT_WRAP_MS
 
     def advance_steps(self, n: int) -> None:
         """Integrate ``n`` physics steps, sending the telemetry due on each."""
@@ -198,9 +212,12 @@ class Vehicle:
         self._heard()
         try:
             self.commands.dispatch(conn, msg)
-        except (ValueError, TypeError, OverflowError, ml.MAVError) as e:
+        except ENCODING_ERRORS as e:
             self.stats.handler_errors += 1
-            log.warning("could not handle %s: %s", mtype, e)
+            if mtype not in self._handler_errors_logged:  # a flood must not flood the log
+                self._handler_errors_logged.add(mtype)
+                log.warning("could not handle %s (further failures are only counted in "
+                            "stats.handler_errors): %s", mtype, e)
 
     def _heard(self) -> None:
         self._last_heard = self.clock.now()
@@ -247,11 +264,26 @@ class Vehicle:
         self.links = []
 
     # -- sending ---------------------------------------------------------------------------
-    def broadcast(self, send: Any) -> None:
-        """Call ``send(mav)`` for every link's MAVLink encoder (telemetry goes everywhere)."""
+    def broadcast(self, send: Callable[[Any], None], name: str) -> None:
+        """Call ``send(mav)`` for every link's MAVLink encoder (telemetry goes everywhere);
+        ``name`` is the message type, for :meth:`send_guarded`."""
         for conn in self.links:
-            send(conn.mav)
+            self.send_guarded(conn.mav, send, name)
+
+    def send_guarded(self, mav: Any, send: Callable[[Any], None], name: str) -> bool:
+        """``send(mav)``; a value that does not fit its MAVLink field is never fatal: the
+        message is dropped, counted in ``stats.send_errors[name]`` and logged (once per
+        message type). False when it was dropped."""
+        try:
+            send(mav)
+        except ENCODING_ERRORS as e:
+            self.stats.send_errors[name] += 1
+            if self.stats.send_errors[name] == 1:
+                log.error("cannot encode %s, dropped (further failures are only counted in "
+                          "stats.send_errors): %s", name, e)
+            return False
+        return True
 
     def statustext(self, severity: int, text: str) -> None:
         data = text.encode("ascii", "replace")[:50]
-        self.broadcast(lambda mav: mav.statustext_send(severity, data))
+        self.broadcast(lambda mav: mav.statustext_send(severity, data), "STATUSTEXT")

@@ -43,6 +43,7 @@ _CAPABILITIES = (ml.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | ml.MAV_PROTOCOL_CAPABILIT
                  | ml.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                  | ml.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
 _UINT16_MAX = 65535
+_NAMES = {m: ml.mavlink_map[m].msgname for m in (*STREAM_ORDER, HOME_POSITION, AUTOPILOT_VERSION)}
 
 
 def _int16(x: float) -> int:
@@ -107,14 +108,14 @@ class Telemetry:
         for msgid in STREAM_ORDER:
             n = self.interval[msgid]
             if n and step % n == 0:
-                self.vehicle.broadcast(self._builders[msgid])
+                self.vehicle.broadcast(self._builders[msgid], _NAMES[msgid])
 
     def send(self, msgid: int) -> bool:
         """Send one message now (REQUEST_MESSAGE); False when the id is not supported."""
         builder = self._builders.get(msgid)
         if builder is None:
             return False
-        self.vehicle.broadcast(builder)
+        self.vehicle.broadcast(builder, _NAMES[msgid])
         return True
 
     def set_interval(self, msgid: int, interval_us: float) -> bool:
@@ -186,7 +187,7 @@ class Telemetry:
         mav.home_position_send(
             _deg_e7(geo.home_lat_deg), _deg_e7(geo.home_lon_deg),
             round(geo.home_alt_amsl_m * 1000.0), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-            0.0, 0.0, 0.0, v.time_boot_ms * 1000,
+            0.0, 0.0, 0.0, round(v.sim_time_s * 1e6),  # uint64 us: never wraps
         )
 
     def _autopilot_version(self, mav: Any) -> None:
@@ -198,5 +199,6 @@ class Telemetry:
         """One PARAM_VALUE (REAL32) for parameter ``index`` of :func:`vehicle_params`."""
         params = vehicle_params(self.vehicle)
         name, value = params[index]
-        mav.param_value_send(name.encode("ascii"), value, ml.MAV_PARAM_TYPE_REAL32,
-                             len(params), index)
+        self.vehicle.send_guarded(mav, lambda m: m.param_value_send(
+            name.encode("ascii"), value, ml.MAV_PARAM_TYPE_REAL32, len(params), index),
+            "PARAM_VALUE")
