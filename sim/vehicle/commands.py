@@ -284,7 +284,9 @@ class CommandHandler:
         if end_ms > MAX_LOCKSTEP_MS:
             return self._deny(f"TDE_STEP to {end_ms} ms is past the {MAX_LOCKSTEP_MS} ms "
                               f"(24.8 days) an ack can carry; restart the vehicle")
-        self.v.advance_steps(n)
+        if self.v.advance_steps(n) < n:  # the vehicle is being stopped
+            return self._apply((self.v.state, kin.Refusal(
+                kin.RefusalKind.FAILED, "TDE_STEP interrupted: the vehicle is stopping")))
         return Reply(ml.MAV_RESULT_ACCEPTED, self.v.time_boot_ms)
 
     # -- other messages ----------------------------------------------------------------------

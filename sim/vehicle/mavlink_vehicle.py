@@ -40,6 +40,7 @@ import logging
 import math
 import select
 import struct
+import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -70,6 +71,13 @@ log = logging.getLogger("tde.vehicle")
 TIME_BOOT_WRAP_MS = 2**32
 #: What pymavlink raises for a value that does not fit its field (never fatal).
 ENCODING_ERRORS = (struct.error, OverflowError, ValueError, TypeError, ml.MAVError)
+#: Bounds of the work of one real-time :meth:`Vehicle.service` call: physics steps and wall
+#: seconds (the stop event and the deadline are checked every CHECK_EVERY_STEPS steps).
+MAX_STEPS_PER_SERVICE = 20_000
+SERVICE_BUDGET_S = 0.04
+CHECK_EVERY_STEPS = 64
+#: Lag (in wall seconds' worth of simulated time) past which the vehicle warns, once.
+LAG_WARN_WALL_S = 1.0
 
 
 @dataclass
@@ -86,6 +94,8 @@ class VehicleStats:
     refused_targets: int = 0
     accepted_targets: int = 0
     failsafes: int = 0
+    #: Largest lag of the physics behind the real-time clock, simulated seconds.
+    max_lag_s: float = 0.0
     acks: Counter[str] = field(default_factory=Counter)
     #: Messages dropped because a value did not fit its field, per message type.
     send_errors: Counter[str] = field(default_factory=Counter)
@@ -111,6 +121,8 @@ class Vehicle:
         self.steps = 0
         self._last_heard = self.clock.now()
         self._handler_errors_logged: set[str] = set()
+        self._stop: Any = None
+        self._lag_warned = False
         self.links: list[Any] = []
         try:
             for i, ep in enumerate(endpoints):
@@ -134,22 +146,36 @@ class Vehicle:
         """Simulated milliseconds since start, modulo :data:`TIME_BOOT_WRAP_MS` (uint32)."""
         return round(self.steps * self.config.physics_dt_s * 1000.0) % TIME_BOOT_WRAP_MS
 
-    def advance_steps(self, n: int) -> None:
-        """Integrate ``n`` physics steps, sending the telemetry due on each."""
+    def advance_steps(self, n: int, *, deadline: float | None = None) -> int:
+        """Integrate up to ``n`` physics steps, sending the telemetry due on each; returns
+        the number done. Stops early once the ``stop`` event of :meth:`serve` is set or,
+        when given, the wall ``deadline`` (``time.monotonic()``) has passed (both checked
+        every :data:`CHECK_EVERY_STEPS` steps)."""
         dt = self.config.physics_dt_s
-        for _ in range(n):
+        for i in range(n):
+            if i % CHECK_EVERY_STEPS == 0 and i and self._should_pause(deadline):
+                return i
             was_armed = self.state.armed
             self.state = kin.step(self.state, self.config.limits, dt)
             self.steps += 1
             if was_armed and not self.state.armed:
                 self.statustext(ml.MAV_SEVERITY_INFO, "Landed, disarmed")
             self.telemetry.send_due(self.steps)
+        return n
+
+    def _should_pause(self, deadline: float | None) -> bool:
+        if self._stop is not None and self._stop.is_set():
+            return True
+        return deadline is not None and time.monotonic() >= deadline
+
+    def steps_due(self, sim_time_s: float) -> int:
+        """Whole physics steps between the vehicle's clock and ``sim_time_s`` (>= 0)."""
+        return max(0, math.floor(sim_time_s / self.config.physics_dt_s + 1e-9) - self.steps)
 
     def advance_to(self, sim_time_s: float) -> None:
-        """Integrate every whole step up to ``sim_time_s`` (real-time mode)."""
-        n = math.floor(sim_time_s / self.config.physics_dt_s + 1e-9) - self.steps
-        if n > 0:
-            self.advance_steps(n)
+        """Integrate every whole step up to ``sim_time_s`` (real-time mode; unbounded, for
+        tests: :meth:`service` bounds its work)."""
+        self.advance_steps(self.steps_due(sim_time_s))
 
     # -- receiving ------------------------------------------------------------------------
     def wait_input(self, timeout_s: float) -> None:
@@ -240,7 +266,13 @@ class Vehicle:
 
     # -- serving ---------------------------------------------------------------------------
     def service(self, max_wait_s: float = 0.05) -> None:
-        """One iteration of the serving loop: wait briefly, handle input, advance time."""
+        """One iteration of the serving loop: wait briefly, handle input, advance time.
+
+        The work is bounded: at most :data:`MAX_STEPS_PER_SERVICE` physics steps and
+        about :data:`SERVICE_BUDGET_S` wall seconds per call; steps left over are done by
+        the next calls, so input and the stop event are handled at least every ~50 ms
+        whatever the speed-up. A vehicle that cannot keep up lets simulated time lag the
+        clock and says so once (a warning)."""
         if self.config.lockstep:
             self.wait_input(max_wait_s)
             self.handle_incoming()
@@ -249,13 +281,31 @@ class Vehicle:
         wait = (next_step - self.clock.now()) / self.clock.factor
         self.wait_input(min(max_wait_s, max(0.0, wait)))
         self.handle_incoming()
-        self.advance_to(self.clock.now())
+        due = self.steps_due(self.clock.now())
+        done = self.advance_steps(min(due, MAX_STEPS_PER_SERVICE),
+                                  deadline=time.monotonic() + SERVICE_BUDGET_S)
+        self._note_lag((due - done) * self.config.physics_dt_s)
         self.check_failsafe()
 
+    def _note_lag(self, lag_s: float) -> None:
+        """Record how far (simulated s) the physics lags the clock; warn once past
+        :data:`LAG_WARN_WALL_S` wall seconds' worth."""
+        self.stats.max_lag_s = max(self.stats.max_lag_s, lag_s)
+        if not self._lag_warned and lag_s / self.clock.factor > LAG_WARN_WALL_S:
+            self._lag_warned = True
+            log.warning("simulated time lags the clock by %.1f s: the vehicle cannot keep up "
+                        "with speed-up %g at a %g s physics step (lower --speedup or raise "
+                        "--physics-dt)", lag_s, self.clock.factor, self.config.physics_dt_s)
+
     def serve(self, stop: Any) -> None:
-        """Serve until ``stop.is_set()`` (a ``threading.Event`` or alike)."""
-        while not stop.is_set():
-            self.service()
+        """Serve until ``stop.is_set()`` (a ``threading.Event`` or alike); a long lockstep
+        step also stops when it is set."""
+        self._stop = stop
+        try:
+            while not stop.is_set():
+                self.service()
+        finally:
+            self._stop = None
 
     def close(self) -> None:
         for conn in self.links:

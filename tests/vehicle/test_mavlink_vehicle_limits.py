@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import logging
 import struct
+import threading
+import time
 
 import pytest
 from vehicle.mavlink_helpers import SYSID, Client, R, config, ml
@@ -14,8 +16,14 @@ from sensor.vehicle_results import VehicleTelemetry
 from sensor.vehicle_telemetry import TIME_BOOT_WRAP_MS, absorb_telemetry, unwrap_time_boot_ms
 from sim.vehicle import kinematics as kin
 from sim.vehicle.commands import MAX_LOCKSTEP_MS
-from sim.vehicle.mavlink_vehicle import MAV_CMD_TDE_STEP, ManualClock, Vehicle
-from sim.vehicle.process import client_endpoint
+from sim.vehicle.mavlink_vehicle import (
+    MAV_CMD_TDE_STEP,
+    MAX_STEPS_PER_SERVICE,
+    ManualClock,
+    Vehicle,
+)
+from sim.vehicle.process import client_endpoint, start_vehicle
+from sim.vehicle.telemetry import STREAM_ORDER
 
 pytestmark = pytest.mark.mavlink
 
@@ -116,3 +124,105 @@ def test_an_encoding_error_in_a_reply_is_counted_not_fatal(launch, caplog, monke
     assert c.result(ml.MAV_CMD_DO_SET_MODE, 1, 4) == R.MAV_RESULT_ACCEPTED  # still serving
     assert v.stats.handler_errors == 3
     assert len([r for r in caplog.records if "PARAM_REQUEST_READ" in r.getMessage()]) == 1
+
+
+# -- a vehicle that cannot keep up stays responsive ----------------------------------------------
+
+
+def test_one_service_call_is_bounded_and_the_rest_carried_over(caplog) -> None:
+    """A clock far ahead of the physics (a speed-up the vehicle cannot follow): every
+    service() call returns within ~50 ms, input is handled on each, the backlog is carried
+    to the next call and one warning says simulated time lags."""
+    caplog.set_level(logging.WARNING, logger="tde.vehicle")
+    clock = ManualClock()
+    v = Vehicle(config(), ["udpin:127.0.0.1:0"], clock)
+    c = Client(client_endpoint(v.endpoints[0]))
+    done = threading.Event()
+    try:
+        c.hello()
+        v.wait_input(1.0)
+        v.handle_incoming()
+        clock.sleep(1e6)  # 5e7 physics steps due
+        durations, answered = [], []
+
+        def serve_a_while() -> None:
+            for _ in range(5):
+                c.conn.mav.command_long_send(SYSID, 0, ml.MAV_CMD_GET_HOME_POSITION, 0,
+                                             0, 0, 0, 0, 0, 0, 0)
+                time.sleep(0.01)
+                acks = v.stats.acks["MAV_RESULT_ACCEPTED"]
+                t0 = time.monotonic()
+                v.service()
+                durations.append(time.monotonic() - t0)
+                answered.append(v.stats.acks["MAV_RESULT_ACCEPTED"] > acks)
+            done.set()
+
+        threading.Thread(target=serve_a_while, daemon=True).start()
+        assert done.wait(10.0), "service() did not return: its work is unbounded"
+        assert max(durations) < 0.1 and all(answered)
+        assert 0 < v.steps <= 5 * MAX_STEPS_PER_SERVICE
+        assert v.stats.max_lag_s > 0.9e6
+        lags = [r for r in caplog.records if "simulated time lags" in r.getMessage()]
+        assert len(lags) == 1
+    finally:
+        c.close()
+        v.close()
+
+
+def test_a_long_lockstep_step_stops_with_the_vehicle() -> None:
+    """A maximal TDE_STEP at the finest physics step (3.6 million steps) is cut short when
+    the stop event is set, answered FAILED; the serving thread ends at once."""
+    v = Vehicle(config(lockstep=True, physics_dt_s=1e-3), ["udpin:127.0.0.1:0"], ManualClock())
+    c = Client(client_endpoint(v.endpoints[0]))
+    stop = threading.Event()
+    thread = threading.Thread(target=v.serve, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        c.hello()
+        for msgid in STREAM_ORDER:  # else the telemetry of the steps overflows the socket
+            assert c.result(ml.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, -1) == R.MAV_RESULT_ACCEPTED
+        c.conn.mav.command_long_send(SYSID, 0, MAV_CMD_TDE_STEP, 0, 3600.0, 1, 0, 0, 0, 0, 0)
+        deadline = time.monotonic() + 5.0
+        while v.steps == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.2)
+        t0 = time.monotonic()
+        stop.set()
+        thread.join(timeout=5.0)
+        assert not thread.is_alive() and time.monotonic() - t0 < 1.0
+        assert 0 < v.steps < 3_600_000
+        ack = c.recv("COMMAND_ACK", 2.0)
+        assert ack is not None and ack.result == R.MAV_RESULT_FAILED
+    finally:
+        stop.set()
+        thread.join(timeout=60)
+        c.close()
+        v.close()
+
+
+@pytest.mark.system
+def test_an_overloaded_vehicle_answers_and_stops_promptly(tmp_path) -> None:
+    """10000x real time at a 1 ms step asks for 10^7 steps per second, far more than the
+    vehicle can do: commands are still answered at once, SIGTERM still stops it, and its
+    log says that simulated time lags."""
+    err = tmp_path / "vehicle.err"
+    with open(err, "wb") as f:
+        vp = start_vehicle(sysid=SYSID, stderr=f,
+                           extra_args=["--speedup", "10000", "--physics-dt", "0.001"])
+    c = Client(vp.endpoint)
+    try:
+        c.hello()
+        c.fly(100.0)  # airborne: the expensive kind of step
+        latencies = []
+        for _ in range(4):
+            t0 = time.monotonic()
+            assert c.result(ml.MAV_CMD_GET_HOME_POSITION, timeout=5.0) == R.MAV_RESULT_ACCEPTED
+            latencies.append(time.monotonic() - t0)
+            time.sleep(0.5)
+        assert max(latencies) < 0.5, latencies
+    finally:
+        c.close()
+        t0 = time.monotonic()
+        assert vp.stop() == 0
+        assert time.monotonic() - t0 < 2.0
+    assert "simulated time lags" in err.read_text()
