@@ -17,19 +17,34 @@ from sim.vehicle.config import VehicleError, check_endpoint
 
 def open_link(endpoint: str, *, sysid: int, compid: int, signing_key: bytes | None,
               link_id: int = 0) -> Any:
-    """Open one pymavlink connection (``udpin``/``tcpin`` bind; port 0 picks a free one)."""
-    check_endpoint(endpoint)
+    """Open one pymavlink connection (``udpin``/``tcpin`` bind; port 0 picks a free one).
+
+    A ``udpin`` port that is already bound is refused (VehicleError naming the endpoint),
+    as ``tcpin`` refuses one: pymavlink binds with SO_REUSEADDR, so without the probe a
+    second vehicle would start and silently take the first one's traffic. The bound socket
+    then drops SO_REUSEADDR, so a later pymavlink ``udpin`` on the port fails too."""
+    scheme, host, port = check_endpoint(endpoint)
     try:
+        if scheme == "udpin" and port != 0:
+            _probe_udp_port(host, port)
         conn = mavutil.mavlink_connection(
             endpoint, source_system=sysid, source_component=compid, autoreconnect=True,
             udp_timeout=10.0,
         )
+        if scheme == "udpin":
+            conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
     except OSError as e:
         raise VehicleError(f"endpoint {endpoint!r}: cannot open: {e}") from None
     if signing_key is not None:
         conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=None,
                            link_id=link_id)
     return conn
+
+
+def _probe_udp_port(host: str, port: int) -> None:
+    """Bind ``host:port`` without SO_REUSEADDR and let go: OSError when it is taken."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind((host, port))
 
 
 def bound_endpoint(conn: Any, endpoint: str) -> str:

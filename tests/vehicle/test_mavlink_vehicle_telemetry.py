@@ -225,6 +225,26 @@ def test_tcp_endpoint_serves_one_client_after_another(launch) -> None:
         c2.close()
 
 
+@pytest.mark.mavlink
+def test_a_udpin_port_that_is_taken_is_refused(capsys) -> None:
+    """pymavlink binds udpin with SO_REUSEADDR: a second vehicle on the same fixed port
+    used to start and silently take the first one's traffic."""
+    from pymavlink import mavutil
+
+    first = Vehicle(config(), ["udpin:127.0.0.1:0"], ManualClock())
+    try:
+        taken = first.endpoints[0]
+        with pytest.raises(VehicleError, match=f"endpoint '{taken}': cannot open: .*in use"):
+            Vehicle(config(), [taken], ManualClock())
+        assert main(["--id", "8", "--mavlink", taken]) == 2
+        assert f"endpoint '{taken}': cannot open" in capsys.readouterr().err
+        with pytest.raises(OSError, match="in use"):  # nor can a plain pymavlink udpin
+            mavutil.mavlink_connection(taken)
+    finally:
+        first.close()
+    Vehicle(config(), [taken], ManualClock()).close()  # free again once the first is gone
+
+
 @pytest.mark.parametrize(("kwargs", "field"), [
     ({"sysid": 0}, "sysid"), ({"sysid": 256}, "sysid"), ({"physics_dt_s": 0.0}, "physics_dt_s"),
     ({"telemetry_hz": -1.0}, "telemetry_hz"), ({"failsafe_timeout_s": NAN}, "failsafe_timeout_s"),
