@@ -171,7 +171,14 @@ def run_sensor_cmd(args: argparse.Namespace) -> int:
     mission = load_cli_mission(args)
     if args.stats:
         make_out_dir(args.stats.parent, "--stats")
-    if args.vehicle_signing_key_file is not None and not args.vehicle:
+    if args.vehicle is not None:
+        from sim.vehicle.config import VehicleError, check_endpoint
+
+        try:
+            check_endpoint(args.vehicle)
+        except VehicleError as e:
+            raise TdeError(f"--vehicle: {e}") from None
+    if args.vehicle_signing_key_file is not None and args.vehicle is None:
         raise TdeError("--vehicle-signing-key-file is the key of a --vehicle: give --vehicle too")
     vehicle_key = _vehicle_key(args)
     if args.id not in mission.sensor_ids:
@@ -189,7 +196,7 @@ def run_sensor_cmd(args: argparse.Namespace) -> int:
     world = World(mission.grid, actor_view=p.actor_view, sensor_view=p.sensor_view)
     stop = install_stop(args)
     vehicle = None
-    if args.vehicle:
+    if args.vehicle is not None:
         vehicle, body = fly_vehicle(args.vehicle, mission, args.id, world, start,
                                     signing_key=vehicle_key)
     else:

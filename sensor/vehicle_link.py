@@ -52,6 +52,7 @@ from sensor.vehicle_results import (
 )
 from sensor.vehicle_telemetry import Target, absorb_telemetry, latest_cell, latest_ned, settled
 from sim.vehicle.commands import MAV_CMD_TDE_STEP
+from sim.vehicle.config import VehicleError, check_endpoint
 from sim.vehicle.geo import GeoFrame
 from sim.vehicle.kinematics import CopterMode
 
@@ -93,7 +94,12 @@ class VehicleLink:
 
     # -- connection ---------------------------------------------------------------------------
     def connect(self) -> None:
-        """Open the endpoint and start the GCS heartbeat thread."""
+        """Open the endpoint (``SCHEME:HOST:PORT``, checked first: VehicleLinkError naming
+        it) and start the GCS heartbeat thread."""
+        try:
+            check_endpoint(self.endpoint)
+        except VehicleError as e:
+            raise VehicleLinkError(f"cannot open: {e}") from None
         self._stop.clear()
         try:
             self._conn = mavutil.mavlink_connection(

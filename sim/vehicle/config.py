@@ -18,6 +18,8 @@ from sim.vehicle import kinematics as kin
 from sim.vehicle.geo import GeoFrame
 
 ENDPOINT_SCHEMES = ("udpin", "udpout", "tcpin", "tcp")
+#: The schemes that connect to a peer (the others listen).
+CONNECTING_SCHEMES = ("udpout", "tcp")
 
 #: Physics step bounds, simulated seconds. Below 1 ms a point mass gains nothing (ArduPilot
 #: Copter's main loop runs at 400 Hz) and a real-time vehicle only falls behind.
@@ -126,7 +128,10 @@ def check_speedup(factor: float) -> float:
 
 
 def check_endpoint(endpoint: str) -> tuple[str, str, int]:
-    """Split ``scheme:host:port`` (schemes: udpin, udpout, tcpin, tcp), naming what is wrong."""
+    """Split ``scheme:host:port`` (schemes: udpin, udpout, tcpin, tcp), naming what is wrong.
+
+    Port 0 (any free port) is only for the listening schemes, udpin and tcpin: a
+    connecting endpoint on port 0 would send nowhere."""
     parts = endpoint.split(":")
     if len(parts) != 3 or parts[0] not in ENDPOINT_SCHEMES or not parts[1]:
         raise VehicleError(
@@ -139,4 +144,7 @@ def check_endpoint(endpoint: str) -> tuple[str, str, int]:
         raise VehicleError(f"endpoint {endpoint!r}: port {parts[2]!r} is not a number") from None
     if not 0 <= port <= 65535:
         raise VehicleError(f"endpoint {endpoint!r}: port {port} out of range")
+    if port == 0 and parts[0] in CONNECTING_SCHEMES:
+        raise VehicleError(f"endpoint {endpoint!r}: port 0 (any free port) is only for the "
+                           f"listening schemes udpin and tcpin")
     return parts[0], parts[1], port

@@ -11,9 +11,10 @@ import sys
 import pytest
 from vehicle.mavlink_helpers import config, ml
 
+from sensor.vehicle_link import VehicleLink, VehicleLinkError
 from sim.vehicle import kinematics as kin
 from sim.vehicle.cli import main
-from sim.vehicle.config import MAX_ALT_M, MAX_SPEEDUP, VehicleConfig, VehicleError
+from sim.vehicle.config import MAX_ALT_M, MAX_SPEEDUP, VehicleConfig, VehicleError, check_endpoint
 from sim.vehicle.geo import MAX_MAP_EXTENT_M, GeoError, GeoFrame
 from sim.vehicle.mavlink_vehicle import ManualClock, Vehicle, WallClock
 from sim.vehicle.telemetry import STREAM_ORDER
@@ -144,3 +145,35 @@ def test_cli_process_exits_2_without_a_traceback(flags) -> None:
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2, out.stderr
     assert flags[0] + ":" in out.stderr and "Traceback" not in out.stderr
+
+
+# -- endpoints: checked where they are given ----------------------------------------------------
+
+
+@pytest.mark.parametrize("endpoint", ["udpout:127.0.0.1:0", "tcp:localhost:0"])
+def test_port_0_is_only_for_listening_endpoints(endpoint, capsys) -> None:
+    with pytest.raises(VehicleError, match="port 0"):
+        check_endpoint(endpoint)
+    assert main(["--id", "1", "--mavlink", endpoint]) == 2  # it used to start, sending nowhere
+    assert "port 0 (any free port) is only for" in capsys.readouterr().err
+    assert check_endpoint("udpin:127.0.0.1:0") == ("udpin", "127.0.0.1", 0)
+
+
+BAD_VEHICLE_ENDPOINTS = ["udpout:127.0.0.1:99999", "/etc/passwd", "", "udpout:127.0.0.1:0"]
+
+
+@pytest.mark.parametrize("endpoint", BAD_VEHICLE_ENDPOINTS)
+def test_vehicle_link_checks_its_endpoint(endpoint) -> None:
+    link = VehicleLink(endpoint, sysid=1, geo=GeoFrame(), heartbeat_period=None)
+    with pytest.raises(VehicleLinkError, match="cannot open: endpoint"):
+        link.connect()
+
+
+@pytest.mark.parametrize("endpoint", BAD_VEHICLE_ENDPOINTS)
+def test_tde_sensor_checks_its_vehicle_endpoint(endpoint) -> None:
+    """An OverflowError or io.UnsupportedOperation traceback (exit 1) before; '' flew
+    without a vehicle."""
+    out = subprocess.run([sys.executable, "-m", "common.cli", "sensor", "--id", "1",
+                          "--vehicle", endpoint], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out.stderr
+    assert "error: --vehicle: endpoint" in out.stderr and "Traceback" not in out.stderr
