@@ -321,3 +321,19 @@ def test_fly_vehicle_signs_for_a_signed_vehicle(tmp_path) -> None:
             land_vehicle(link)
     with start_vehicle(sysid=1, extra_args=args) as v, pytest.raises(TdeError):
         fly_vehicle(v.endpoint, mission, 1, world, start)  # unsigned: refused
+
+
+@pytest.mark.system
+def test_the_example_in_the_docs_runs() -> None:
+    """docs/vehicle.md's headline VehicleLink example, exactly as written (its move of
+    148 m needs 31.6 vehicle seconds: a 30 s timeout missed it)."""
+    from pathlib import Path
+
+    doc = (Path(__file__).parents[2] / "docs" / "vehicle.md").read_text()
+    section = doc[doc.index("## The Sensor's client"):]
+    code = section[section.index("```python\n") + 10:section.index("```\n", 10)]
+    assert "goto_cell((6, 29)" in code
+    namespace: dict[str, Any] = {}
+    exec(compile(code, "docs/vehicle.md", "exec"), namespace)
+    assert namespace["res"].reached and namespace["cell"] == (6, 29)
+    assert namespace["res"].elapsed == pytest.approx(31.6, abs=0.3)
