@@ -105,7 +105,11 @@ class Launch:
 
     def start_vehicles(self, starts: dict[int, tuple[int, int]], shape: tuple[int, int],
                        cfg: Any) -> dict[int, str]:
-        """One vehicle per Sensor; returns each Sensor's pymavlink endpoint."""
+        """One vehicle per Sensor; returns each Sensor's pymavlink endpoint.
+
+        The vehicles' READY lines are read here, so for each vehicle one INFO line on
+        stderr says where a ground station attaches and where the vehicle logs (``tde
+        launch`` configures no logging, so the line is written in the log format)."""
         from sim.vehicle.process import start_vehicle
 
         out = {}
@@ -120,6 +124,8 @@ class Launch:
                 vp = start_vehicle(sysid=sid, extra_args=extra, stderr=logf)
             self.vehicle_procs.append(vp)
             out[sid] = vp.endpoint
+            print(f"launch INFO vehicle for Sensor {sid}: attach a ground station with "
+                  f"{vp.endpoint} (vehicle log {log_path})", file=sys.stderr, flush=True)
         return out
 
     def start_actor(self, attempts: int = 4, ready_timeout: float = 60.0) -> int:
