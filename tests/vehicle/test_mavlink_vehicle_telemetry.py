@@ -226,6 +226,27 @@ def test_tcp_endpoint_serves_one_client_after_another(launch) -> None:
 
 
 @pytest.mark.mavlink
+def test_a_silent_udp_client_is_dropped_after_10_s(launch) -> None:
+    """docs/vehicle.md: a udpin client must send something at least every 10 s (pymavlink's
+    udp_timeout); a silent one gets telemetry again as soon as it talks."""
+    v, talker = launch(clock=WallClock(1.0))
+    silent = Client(client_endpoint(v.endpoints[0]))
+    try:
+        silent.hello()
+        assert silent.recv("HEARTBEAT", 2.0) is not None
+        for _ in range(11):
+            talker.hello()
+            time.sleep(1.0)
+        silent.drain()
+        assert talker.recv("HEARTBEAT", 1.5) is not None
+        assert silent.recv("HEARTBEAT", 1.5) is None
+        silent.hello()
+        assert silent.recv("HEARTBEAT", 1.5) is not None
+    finally:
+        silent.close()
+
+
+@pytest.mark.mavlink
 def test_a_udpin_port_that_is_taken_is_refused(capsys) -> None:
     """pymavlink binds udpin with SO_REUSEADDR: a second vehicle on the same fixed port
     used to start and silently take the first one's traffic."""
