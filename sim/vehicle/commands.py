@@ -15,6 +15,9 @@ A DENIED or FAILED result also goes out as a STATUSTEXT with the reason. A retry
 (``confirmation > 0``) of the last command from the same sender, with the same
 parameters, is acknowledged again without being executed twice.
 
+The mission protocol gets the answers of a vehicle that stores no missions
+(:mod:`sim.vehicle.missions`).
+
 SET_POSITION_TARGET_LOCAL_NED has no acknowledgement of its own: a refused target is
 counted (``stats.refused_targets``) and reported in a STATUSTEXT; MAV_CMD_DO_REPOSITION
 is the acknowledged way to send a target.
@@ -34,6 +37,7 @@ from typing import TYPE_CHECKING, Any
 from pymavlink import mavutil
 
 from sim.vehicle import kinematics as kin
+from sim.vehicle.missions import MissionProtocol
 from sim.vehicle.telemetry import AUTOPILOT_VERSION, HOME_POSITION, vehicle_params
 
 if TYPE_CHECKING:
@@ -105,6 +109,7 @@ class CommandHandler:
             "PARAM_REQUEST_LIST": self._param_request_list,
             "PARAM_REQUEST_READ": self._param_request_read,
             "PARAM_SET": self._param_set,
+            **MissionProtocol(vehicle, self._for_me).handlers(),
         }
         self._commands: dict[int, Callable[[Command], Reply]] = {
             ml.MAV_CMD_COMPONENT_ARM_DISARM: self._arm_disarm,

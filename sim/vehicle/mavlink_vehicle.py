@@ -97,6 +97,7 @@ class VehicleStats:
     #: Largest lag of the physics behind the real-time clock, simulated seconds.
     max_lag_s: float = 0.0
     acks: Counter[str] = field(default_factory=Counter)
+    mission_acks: Counter[str] = field(default_factory=Counter)
     #: Messages dropped because a value did not fit its field, per message type.
     send_errors: Counter[str] = field(default_factory=Counter)
 

@@ -145,3 +145,18 @@ def test_mavproxy_watches_a_drone_the_sensor_is_flying() -> None:
             mp.stop()
         vp.stop()
         listener.close()
+
+
+def test_mavproxy_lists_the_empty_mission() -> None:
+    """``wp list`` gets MISSION_COUNT 0 (it used to wait forever)."""
+    vp = start_vehicle(sysid=1, extra_args=["--speedup", "5"])
+    mp = MavProxy(f"--master={vp.endpoint}")
+    try:
+        mp.wait_for("Detected vehicle 1:1", 20.0)
+        mp.send("module load wp")
+        mp.wait_for("Loaded module wp")
+        mp.send("wp list")
+        mp.wait_for("Requesting 0 waypoints")
+    finally:
+        mp.stop()
+        vp.stop()
