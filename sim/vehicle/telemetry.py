@@ -36,9 +36,12 @@ AUTOPILOT_VERSION = ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 
 #: Streamed messages, in the order they are sent within one step.
 STREAM_ORDER = (HEARTBEAT, SYS_STATUS, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, EXTENDED_SYS_STATE)
+#: SYS_STATUS sensors, present, enabled and healthy: the IMU, GPS and the geofence (the
+#: vehicle enforces it, refusing targets off the map, so it is never breached; without
+#: the bit a ground station reports "fence breach").
 _SENSORS = (ml.MAV_SYS_STATUS_SENSOR_3D_GYRO | ml.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | ml.MAV_SYS_STATUS_SENSOR_3D_MAG | ml.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-            | ml.MAV_SYS_STATUS_SENSOR_GPS)
+            | ml.MAV_SYS_STATUS_SENSOR_GPS | ml.MAV_SYS_STATUS_GEOFENCE)
 _CAPABILITIES = (ml.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | ml.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                  | ml.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                  | ml.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)

@@ -51,6 +51,17 @@ def test_heartbeat_and_takeoff_sequence(launch) -> None:
 
 
 @pytest.mark.mavlink
+def test_sys_status_reports_the_geofence_present_enabled_and_healthy(launch) -> None:
+    """The vehicle enforces a geofence; without these bits MAVProxy says "fence breach"."""
+    _, c = launch()
+    st = c.recv("SYS_STATUS")
+    fence = ml.MAV_SYS_STATUS_GEOFENCE
+    for bits in (st.onboard_control_sensors_present, st.onboard_control_sensors_enabled,
+                 st.onboard_control_sensors_health):
+        assert bits & fence == fence and bits & ml.MAV_SYS_STATUS_SENSOR_GPS
+
+
+@pytest.mark.mavlink
 def test_repositioning_moves_the_vehicle_to_the_cell_centre(launch) -> None:
     _, c = launch()
     c.fly(10.0)

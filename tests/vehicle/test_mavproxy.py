@@ -147,16 +147,21 @@ def test_mavproxy_watches_a_drone_the_sensor_is_flying() -> None:
         listener.close()
 
 
-def test_mavproxy_lists_the_empty_mission() -> None:
-    """``wp list`` gets MISSION_COUNT 0 (it used to wait forever)."""
+def test_mavproxy_lists_the_empty_mission_and_sees_a_healthy_fence() -> None:
+    """``wp list`` gets MISSION_COUNT 0 (it used to wait forever); the fence module sees
+    the geofence present, enabled and healthy (it used to say "fence breach")."""
     vp = start_vehicle(sysid=1, extra_args=["--speedup", "5"])
     mp = MavProxy(f"--master={vp.endpoint}")
     try:
         mp.wait_for("Detected vehicle 1:1", 20.0)
-        mp.send("module load wp")
-        mp.wait_for("Loaded module wp")
+        for module in ("wp", "fence"):
+            mp.send(f"module load {module}")
+            mp.wait_for(f"Loaded module {module}")
+        mp.wait_for("fence enabled")
         mp.send("wp list")
         mp.wait_for("Requesting 0 waypoints")
+        time.sleep(1.0)  # a few more SYS_STATUS
+        assert not any("fence breach" in line for line in mp.lines), mp.lines
     finally:
         mp.stop()
         vp.stop()
