@@ -263,11 +263,17 @@ def goto(state: CopterState, target: Vec3) -> Transition:
     return replace(state, target=tuple(float(x) for x in target)), None  # type: ignore[arg-type]
 
 
+#: Modes a failsafe does not interrupt: a landing (and RTL, which ends in one) carries on,
+#: as ArduPilot Copter keeps landing when its GCS failsafe triggers.
+FAILSAFE_CONTINUES = frozenset({CopterMode.LAND, CopterMode.RTL})
+
+
 def enter_failsafe(state: CopterState) -> CopterState:
-    """Controller lost: in the air switch to BRAKE and hold the current position."""
+    """Controller lost: in the air switch to BRAKE and hold the current position, unless
+    landing or returning (:data:`FAILSAFE_CONTINUES`), which carries on."""
     if state.failsafe:
         return state
-    if state.airborne:
+    if state.airborne and state.mode not in FAILSAFE_CONTINUES:
         state, _ = set_mode(state, CopterMode.BRAKE)
     return replace(state, failsafe=True)
 

@@ -25,8 +25,9 @@ telemetry is a function of the step counter and the commands only.
   Two runs with the same commands give the same telemetry. The failsafe is off.
 
 Failsafe. In real time, a vehicle that has heard no valid message for
-``failsafe_timeout_s`` wall seconds while armed switches to BRAKE (holds position),
-reports MAV_STATE_CRITICAL in its HEARTBEAT and says so in a STATUSTEXT.
+``failsafe_timeout_s`` wall seconds while armed switches to BRAKE and holds its position
+(a landing or a return, LAND or RTL, carries on instead), reports MAV_STATE_CRITICAL in
+its HEARTBEAT and says so in a STATUSTEXT.
 """
 
 from __future__ import annotations
@@ -261,9 +262,12 @@ class Vehicle:
         if silent_wall_s >= timeout:
             self.state = kin.enter_failsafe(self.state)
             self.stats.failsafes += 1
+            mode = self.state.mode
+            action = f"continuing {mode.name}" if self.state.airborne \
+                and mode in kin.FAILSAFE_CONTINUES else "holding"
             self.statustext(ml.MAV_SEVERITY_CRITICAL,
-                            f"Failsafe: no controller for {timeout:g}s, holding")
-            log.warning("failsafe: controller silent for %.1f s, holding position", silent_wall_s)
+                            f"Failsafe: no controller for {timeout:g}s, {action}")
+            log.warning("failsafe: controller silent for %.1f s, %s", silent_wall_s, action)
 
     # -- serving ---------------------------------------------------------------------------
     def service(self, max_wait_s: float = 0.05) -> None:

@@ -219,6 +219,22 @@ def test_failsafe_holds_position_and_keeps_the_mode_after_recovery() -> None:
     assert ground.failsafe and ground.mode is kin.CopterMode.STABILIZE
 
 
+@pytest.mark.parametrize("mode", [kin.CopterMode.LAND, kin.CopterMode.RTL])
+def test_failsafe_does_not_interrupt_a_landing_or_a_return(mode) -> None:
+    """ArduPilot keeps landing when its GCS failsafe triggers; holding in BRAKE instead
+    would hover until the battery ran out."""
+    s = ok(kin.goto(flying(), (-20.0, 30.0, -10.0)))
+    for _ in range(2000):
+        s = kin.step(s, LIM, DT)
+    s = ok(kin.set_mode(s, mode))
+    fs = kin.enter_failsafe(s)
+    assert fs.failsafe and fs.mode is mode and fs.target == s.target
+    for _ in range(10_000):  # 200 s: home (RTL), then down
+        fs = kin.step(fs, LIM, DT)
+    assert not fs.airborne and not fs.armed and fs.body.position[2] == 0.0
+    assert fs.body.position[:2] == ((0.0, 0.0) if mode is kin.CopterMode.RTL else (-20.0, 30.0))
+
+
 def test_ground_does_not_move() -> None:
     s = ok(kin.arm(kin.CopterState()))
     assert kin.step(s, LIM, DT) == s

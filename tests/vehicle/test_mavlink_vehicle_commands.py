@@ -325,3 +325,36 @@ def test_failsafe_holds_position_and_reports_it() -> None:
         v.close()
 
 
+
+
+@pytest.mark.mavlink
+def test_failsafe_lets_a_landing_carry_on() -> None:
+    clock = ManualClock()
+    v = Vehicle(config(failsafe_timeout_s=2.0), ["udpin:127.0.0.1:0"], clock)
+    c = Client(client_endpoint(v.endpoints[0]))
+    try:
+        def pump(seconds: float = 0.0) -> None:
+            v.wait_input(0.05)
+            v.handle_incoming()
+            clock.sleep(seconds)
+            v.advance_to(clock.now())
+            v.check_failsafe()
+
+        c.hello()
+        pump()
+        for args in ((ml.MAV_CMD_DO_SET_MODE, 1, 4), (ml.MAV_CMD_COMPONENT_ARM_DISARM, 1),
+                     (ml.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10), (ml.MAV_CMD_NAV_LAND,)):
+            c.conn.mav.command_long_send(SYSID, 0, args[0], 0,
+                                         *(list(args[1:]) + [0.0] * (8 - len(args))))
+            pump(0.0 if args[0] != ml.MAV_CMD_NAV_TAKEOFF else 1.9)
+            c.hello()
+        pump(2.5)  # silence while landing
+        assert v.state.failsafe and v.state.mode is CopterMode.LAND
+        for _ in range(20):
+            pump(0.5)
+        assert not v.state.airborne and not v.state.armed  # landed, not hovering in BRAKE
+        text = c.recv("STATUSTEXT", cond=lambda m: m.text.startswith("Failsafe"))
+        assert text is not None and text.text == "Failsafe: no controller for 2s, continuing LAND"
+    finally:
+        c.close()
+        v.close()
