@@ -39,6 +39,7 @@ os.environ["MAVLINK20"] = "1"  # must precede the pymavlink import
 from pymavlink import mavutil
 
 from common.grid import Cell
+from sensor import vehicle_telemetry as vt
 from sensor.vehicle_results import (
     CommandRejectedError,
     CommandTimeoutError,
@@ -50,7 +51,6 @@ from sensor.vehicle_results import (
     VehicleLinkError,
     VehicleTelemetry,
 )
-from sensor.vehicle_telemetry import Target, absorb_telemetry, latest_cell, latest_ned, settled
 from sim.vehicle.commands import MAV_CMD_TDE_STEP
 from sim.vehicle.config import VehicleError, check_endpoint
 from sim.vehicle.geo import GeoFrame
@@ -82,6 +82,7 @@ class VehicleLink:
         self.telemetry = VehicleTelemetry()
         self.statustexts: collections.deque[str] = collections.deque(maxlen=100)
         self._texts_heard = 0
+        self._text_chunks = vt.StatusTextAssembler()
         self.bad_packets = 0
         self.altitude_m: float | None = None
         self._acks: collections.deque[Any] = collections.deque()
@@ -175,7 +176,7 @@ class VehicleLink:
             return
         if self.message_hook is not None:
             self.message_hook(msg)
-        if absorb_telemetry(self.telemetry, msg, time.monotonic()):
+        if vt.absorb_telemetry(self.telemetry, msg, time.monotonic()):
             return
         if mtype == "COMMAND_ACK" and msg.target_system in (0, self.source[0]) \
                 and msg.target_component in (0, self.source[1]):
@@ -183,9 +184,11 @@ class VehicleLink:
         elif mtype == "HOME_POSITION":
             self._home = msg
         elif mtype == "STATUSTEXT":
-            self.statustexts.append(msg.text)
-            self._texts_heard += 1
-            log.info("vehicle %d: %s", self.sysid, msg.text)
+            text = self._text_chunks.add(msg)
+            if text is not None:
+                self.statustexts.append(text)
+                self._texts_heard += 1
+                log.info("vehicle %d: %s", self.sysid, text)
 
     # -- commands ------------------------------------------------------------------------------
     def wait_heartbeat(self, timeout: float = 10.0) -> None:
@@ -278,7 +281,7 @@ class VehicleLink:
 
     # -- telemetry -------------------------------------------------------------------------------
     def _latest_ned(self) -> tuple[float, float, float] | None:
-        return latest_ned(self.telemetry, self.geo)
+        return vt.latest_ned(self.telemetry, self.geo)
 
     def position_ned(self) -> tuple[float, float, float]:
         """Where the vehicle is now (NED, m): LOCAL_POSITION_NED, else GLOBAL_POSITION_INT.
@@ -320,17 +323,17 @@ class VehicleLink:
 
     def _cell_or_none(self) -> Cell | None:
         """The cell of the latest sample already received (no waiting)."""
-        return latest_cell(self.telemetry, self.geo)
+        return vt.latest_cell(self.telemetry, self.geo)
 
     # -- moves ------------------------------------------------------------------------------------
-    def _wait_settled(self, target: Target, cell: Cell, timeout: float, after: int,
+    def _wait_settled(self, target: vt.Target, cell: Cell, timeout: float, after: int,
                       start_ms: int) -> MoveResult:
         def result(outcome: MoveOutcome, detail: str = "") -> MoveResult:
             elapsed = max(0, self.telemetry.time_boot_ms - start_ms) / 1000.0
             return MoveResult(outcome, cell, self._cell_or_none(), elapsed, detail)
 
         while True:
-            if settled(self.telemetry, target, after, self.arrive_tol_m):
+            if vt.settled(self.telemetry, target, after, self.arrive_tol_m):
                 return result(MoveOutcome.REACHED)
             if (self.telemetry.time_boot_ms - start_ms) / 1000.0 >= timeout:
                 return result(MoveOutcome.TIMEOUT, f"not there after {timeout:g} s")
@@ -345,7 +348,7 @@ class VehicleLink:
                 return result(MoveOutcome.LINK_LOST,
                               f"no position telemetry for {self.telemetry_timeout:g} s")
 
-    def _move(self, cell: Cell, target: Target, timeout: float,
+    def _move(self, cell: Cell, target: vt.Target, timeout: float,
               send: Callable[[], Any]) -> MoveResult:
         self.drain()
         start_ms = self.telemetry.time_boot_ms

@@ -3,7 +3,8 @@
 :func:`absorb_telemetry` folds one LOCAL_POSITION_NED, GLOBAL_POSITION_INT or HEARTBEAT
 into the latest telemetry; :func:`latest_ned` is where the vehicle is (LOCAL_POSITION_NED,
 else GLOBAL_POSITION_INT through the :class:`~sim.vehicle.geo.GeoFrame`), and
-:func:`settled` whether it has arrived. No I/O and no clock: the caller passes the wall
+:func:`settled` whether it has arrived; :class:`StatusTextAssembler` puts chunked
+STATUSTEXTs back together. No I/O and no clock: the caller passes the wall
 time a message arrived. Units: NED metres, m/s, vehicle milliseconds (``time_boot_ms``).
 :class:`sensor.vehicle_link.VehicleLink` receives the messages and does the waiting.
 """
@@ -71,6 +72,34 @@ def absorb_telemetry(t: VehicleTelemetry, msg: Any, wall_s: float) -> bool:
     else:
         return False
     return True
+
+
+class StatusTextAssembler:
+    """Reassembles MAVLink 2 chunked STATUSTEXTs (``id`` != 0, ``chunk_seq`` from 0; every
+    chunk but the last is 50 characters). A chunk the sender padded with spaces to end at
+    a word boundary gets one space back instead of the padding; a missing chunk becomes
+    " ... ". At most ``keep`` texts are pending at once (the oldest is dropped)."""
+
+    def __init__(self, keep: int = 8) -> None:
+        self.keep = keep
+        self._pending: dict[int, dict[int, str]] = {}
+
+    def add(self, msg: Any) -> str | None:
+        """The whole text once ``msg`` (a STATUSTEXT) completes one, else None."""
+        seq = getattr(msg, "chunk_seq", None)
+        text_id = msg.id if seq is not None else 0  # without the extension: one chunk
+        if text_id == 0:
+            return str(msg.text)
+        chunks = self._pending.pop(text_id, {})
+        chunks[seq] = msg.text
+        if len(msg.text) >= 50:
+            self._pending[text_id] = chunks
+            while len(self._pending) > self.keep:
+                del self._pending[next(iter(self._pending))]
+            return None
+        parts = [chunks.get(i) for i in range(seq + 1)]
+        return "".join(" ... " if p is None else p if i == seq or not p.endswith(" ")
+                       else p.rstrip(" ") + " " for i, p in enumerate(parts))
 
 
 def latest_ned(t: VehicleTelemetry, geo: GeoFrame) -> tuple[float, float, float] | None:

@@ -62,7 +62,7 @@ from sim.vehicle.config import signing_key_from_text as signing_key_from_text  #
 from sim.vehicle.links import bound_endpoint as bound_endpoint  # re-exported
 from sim.vehicle.links import open_link as open_link  # re-exported
 from sim.vehicle.links import reap_closed_tcp
-from sim.vehicle.telemetry import Telemetry
+from sim.vehicle.telemetry import Telemetry, statustext_chunks
 
 ml: Any = mavutil.mavlink
 log = logging.getLogger("tde.vehicle")
@@ -125,6 +125,7 @@ class Vehicle:
         self._handler_errors_logged: set[str] = set()
         self._stop: Any = None
         self._lag_warned = False
+        self._statustext_id = 0
         self.links: list[Any] = []
         try:
             for i, ep in enumerate(endpoints):
@@ -340,5 +341,14 @@ class Vehicle:
         return True
 
     def statustext(self, severity: int, text: str) -> None:
-        data = text.encode("ascii", "replace")[:50]
-        self.broadcast(lambda mav: mav.statustext_send(severity, data), "STATUSTEXT")
+        """Send ``text`` to every link: one STATUSTEXT, or MAVLink 2 chunks sharing a
+        non-zero ``id`` (:func:`~sim.vehicle.telemetry.statustext_chunks`) when longer
+        than 50 characters."""
+        chunks = statustext_chunks(text)
+        text_id = 0
+        if len(chunks) > 1:
+            self._statustext_id = self._statustext_id % 65535 + 1  # uint16, never 0
+            text_id = self._statustext_id
+        for seq, data in enumerate(chunks):
+            self.broadcast(lambda mav, d=data, n=seq: mav.statustext_send(severity, d, text_id, n),
+                           "STATUSTEXT")

@@ -49,6 +49,34 @@ _UINT16_MAX = 65535
 _NAMES = {m: ml.mavlink_map[m].msgname for m in (*STREAM_ORDER, HOME_POSITION, AUTOPILOT_VERSION)}
 
 
+#: STATUSTEXT's text field, characters; the most chunks one text may take (uint8 chunk_seq).
+STATUSTEXT_LEN = 50
+MAX_STATUSTEXT_CHUNKS = 256
+
+
+def statustext_chunks(text: str) -> list[bytes]:
+    """``text`` as the texts of MAVLink 2 chunked STATUSTEXTs (the ``id``/``chunk_seq``
+    extension): one chunk when it fits in :data:`STATUSTEXT_LEN` characters, else chunks
+    of which every one but the last is exactly 50 characters (a receiver takes a shorter
+    one, i.e. one with a NUL, as the last; after a last chunk of exactly 50 an empty one
+    ends the text). Splits at a word boundary where one lies in the second half of the
+    50 characters, padding that chunk with spaces to full length; else it cuts mid-word."""
+    data = text.encode("ascii", "replace")
+    if len(data) <= STATUSTEXT_LEN:
+        return [data]
+    chunks = []
+    while len(data) > STATUSTEXT_LEN and len(chunks) < MAX_STATUSTEXT_CHUNKS - 2:
+        cut = data.rfind(b" ", 0, STATUSTEXT_LEN) + 1  # the space ends this chunk
+        if cut <= STATUSTEXT_LEN // 2:
+            cut = STATUSTEXT_LEN
+        chunks.append(data[:cut].ljust(STATUSTEXT_LEN))
+        data = data[cut:]
+    chunks.append(data[:STATUSTEXT_LEN])  # (what is left past 254 chunks is dropped)
+    if len(chunks[-1]) == STATUSTEXT_LEN:
+        chunks.append(b"")
+    return chunks
+
+
 def _int16(x: float) -> int:
     return max(-32768, min(32767, round(x)))
 

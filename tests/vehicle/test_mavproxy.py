@@ -147,9 +147,13 @@ def test_mavproxy_watches_a_drone_the_sensor_is_flying() -> None:
         listener.close()
 
 
-def test_mavproxy_lists_the_empty_mission_and_sees_a_healthy_fence() -> None:
+def test_mavproxy_lists_the_empty_mission_and_sees_a_healthy_fence(tmp_path) -> None:
     """``wp list`` gets MISSION_COUNT 0 (it used to wait forever); the fence module sees
-    the geofence present, enabled and healthy (it used to say "fence breach")."""
+    the geofence present, enabled and healthy (it used to say "fence breach"); an upload
+    is refused with a STATUSTEXT of 95 characters that MAVProxy shows whole (chunked)."""
+    mission = tmp_path / "mission.txt"
+    mission.write_text("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t33.7756\t-84.3963\t290\t1\n"
+                       "1\t0\t3\t16\t0\t0\t0\t0\t33.7755\t-84.3963\t10\t1\n")
     vp = start_vehicle(sysid=1, extra_args=["--speedup", "5"])
     mp = MavProxy(f"--master={vp.endpoint}")
     try:
@@ -162,6 +166,12 @@ def test_mavproxy_lists_the_empty_mission_and_sees_a_healthy_fence() -> None:
         mp.wait_for("Requesting 0 waypoints")
         time.sleep(1.0)  # a few more SYS_STATUS
         assert not any("fence breach" in line for line in mp.lines), mp.lines
+        mp.send(f"wp load {mission}")
+        line = mp.wait_for("Missions are not supported")
+        # one line, the whole text (the first chunk is padded to end at a word)
+        assert " ".join(line.split()).endswith("Missions are not supported: fly GUIDED "
+                                               "targets (DO_REPOSITION, "
+                                               "SET_POSITION_TARGET_LOCAL_NED)"), line
     finally:
         mp.stop()
         vp.stop()

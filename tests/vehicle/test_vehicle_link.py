@@ -337,3 +337,18 @@ def test_the_example_in_the_docs_runs() -> None:
     exec(compile(code, "docs/vehicle.md", "exec"), namespace)
     assert namespace["res"].reached and namespace["cell"] == (6, 29)
     assert namespace["res"].elapsed == pytest.approx(31.6, abs=0.3)
+
+
+def test_a_long_refusal_reason_reaches_the_link_whole(fleet) -> None:
+    """The vehicle's reason for refusing a TDE_STEP past 24.8 days is 95 characters: it
+    arrives as chunked STATUSTEXTs and the link's error carries all of it."""
+    from sim.vehicle.commands import MAX_LOCKSTEP_MS
+
+    served, link = fleet(lockstep=True, physics_dt_s=1.0, link={"lockstep": True})
+    link.wait_heartbeat(5.0)
+    served.vehicle.steps = MAX_LOCKSTEP_MS // 1000
+    with pytest.raises(CommandRejectedError) as e:
+        link.advance(1.0)
+    assert str(e.value).endswith("TDE_STEP refused with MAV_RESULT_DENIED: TDE_STEP to "
+                                 "2147484000 ms is past the 2147483647 ms (24.8 days) an ack "
+                                 "can carry; restart the vehicle")
