@@ -177,6 +177,9 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         stream=sys.stderr, format="vehicle %(levelname)s %(message)s")
+    # pymavlink logs one INFO line per badly signed packet ("sig mismatch"): a flood of them
+    # must not flood the log (they are counted in VehicleStats.bad_signature); -v shows them
+    logging.getLogger("pymavlink").setLevel(logging.DEBUG if args.verbose else logging.WARNING)
     settings = load_settings(args)
     config = build_config(args.id, settings)
     vehicle = Vehicle(config, list(args.mavlink), WallClock(settings["speedup"]))

@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import math
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -358,3 +359,34 @@ def test_failsafe_lets_a_landing_carry_on() -> None:
     finally:
         c.close()
         v.close()
+
+
+@pytest.mark.mavlink
+@pytest.mark.system
+def test_wrongly_signed_packets_do_not_flood_the_log(tmp_path) -> None:
+    """pymavlink logs "sig mismatch" at INFO for every bad packet; the vehicle keeps that
+    logger at WARNING (they are counted in its stats)."""
+    from sim.vehicle.process import start_vehicle
+
+    err = tmp_path / "vehicle.err"
+    with open(err, "wb") as f:
+        vp = start_vehicle(sysid=SYSID, stderr=f, extra_args=["--signing-key", "sesame"])
+    bad = Client(vp.endpoint, key=hashlib.sha256(b"wrong").digest())
+    watcher = Client(vp.endpoint)  # unsigned: it can read the signed heartbeats
+    try:
+        watcher.hello()
+        for i in range(300):
+            bad.hello()
+            if i % 50 == 49:
+                time.sleep(0.02)  # bursts the vehicle's socket buffer can hold
+        time.sleep(0.2)
+        watcher.hello()
+        assert watcher.recv("HEARTBEAT", 3.0) is not None  # the vehicle got through them
+    finally:
+        bad.close()
+        watcher.close()
+        assert vp.stop() == 0
+    log = err.read_text()
+    assert "sig mismatch" not in log and len(log.splitlines()) < 10
+    counted = int(log.split("bad_signature=")[1].split(",")[0])
+    assert counted >= 250
