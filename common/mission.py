@@ -316,12 +316,31 @@ def _link(t: Mapping[str, Any], source: str, where: str) -> LinkConfig:
 
 
 def _vehicles(t: Mapping[str, Any], source: str) -> VehiclesConfig:
+    """The [vehicles] table, checked against the vehicles ``tde launch`` starts (default
+    ``tde vehicle`` settings): the altitude within their altitude fence, a lockstep step of
+    at least one of their physics steps (and at most one TDE_STEP), a speed-up they accept."""
+    from sim.vehicle.config import MAX_SPEEDUP, MAX_STEP_S, VehicleConfig
+
     _only(t, set(VehiclesConfig.__dataclass_fields__), source, "[vehicles]")
     r = _Reader(source, "[vehicles]", t)
-    return VehiclesConfig(**{
+    cfg = VehiclesConfig(**{
         k: r.boolean(k, v) if isinstance(v, bool) else r.number(k, v, positive=True)
         for k, v in asdict(VehiclesConfig()).items()
     })
+    vehicle = VehicleConfig()
+    limits = {
+        "altitude_m": (cfg.altitude_m <= vehicle.max_alt_m,
+                       f"must be at most {vehicle.max_alt_m:g} m, the altitude fence of the "
+                       f"vehicles tde launch starts (every takeoff above it is refused)"),
+        "lockstep_step_s": (vehicle.physics_dt_s <= cfg.lockstep_step_s <= MAX_STEP_S,
+                            f"must lie in [{vehicle.physics_dt_s:g}, {MAX_STEP_S:g}] s: at "
+                            f"least one physics step of the vehicles, at most one TDE_STEP"),
+        "speedup": (cfg.speedup <= MAX_SPEEDUP, f"must be at most {MAX_SPEEDUP:g}"),
+    }
+    for key, (ok, what) in limits.items():
+        if not ok and key in t:
+            raise r._fail(key, what)
+    return cfg
 
 
 def _sensor_entries(items: Any, source: str, default_link: Mapping[str, Any]

@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING, Any
 from pymavlink import mavutil
 
 from sim.vehicle import kinematics as kin
+from sim.vehicle.config import MAX_STEP_S
 from sim.vehicle.missions import MissionProtocol
 from sim.vehicle.telemetry import AUTOPILOT_VERSION, HOME_POSITION, vehicle_params
 
@@ -47,8 +48,6 @@ ml: Any = mavutil.mavlink
 
 #: Lockstep time advance: COMMAND_LONG param1 = simulated seconds (rounded to whole steps).
 MAV_CMD_TDE_STEP = 31010  # MAV_CMD_USER_1
-#: Largest single lockstep advance, simulated seconds.
-MAX_STEP_S = 3600.0
 #: Latest lockstep clock, ms: TDE_STEP's ack carries time_boot_ms in the int32
 #: ``result_param2`` (24.8 simulated days); a step past it is DENIED.
 MAX_LOCKSTEP_MS = 2**31 - 1

@@ -30,6 +30,8 @@ MIN_RATE_HZ = 1e-3
 #: Highest altitude fence above home, metres (with the home altitude bound of
 #: :mod:`sim.vehicle.geo`, altitudes stay far inside MAVLink's int32 millimetres).
 MAX_ALT_M = 10_000.0
+#: Largest single lockstep advance (TDE_STEP param1), simulated seconds.
+MAX_STEP_S = 3600.0
 #: Largest speed-up of a real-time vehicle (simulated seconds per wall second). Beyond it
 #: the vehicle only lags (see ``Vehicle.service``); lockstep runs as fast as it can anyway.
 MAX_SPEEDUP = 10_000.0

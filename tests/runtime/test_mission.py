@@ -130,6 +130,11 @@ def test_map_file_is_relative_to_the_mission_file(tmp_path) -> None:
         ("[[sensor]]\nid = 1\nlink = { rate_bps = 5 }\n", ["[[sensor]] #1 link", "burst"]),
         ("[vehicles]\naltitude_m = -3\n", ["[vehicles]", "'altitude_m'"]),
         ("[vehicles]\nwings = 2\n", ["[vehicles]", "'wings'"]),
+        # values every launched vehicle would refuse (each Sensor then exited 2)
+        ("[vehicles]\naltitude_m = 150\n", ["[vehicles]", "'altitude_m'", "at most 120 m"]),
+        ("[vehicles]\nlockstep_step_s = 0.001\n", ["'lockstep_step_s'", "[0.02, 3600]"]),
+        ("[vehicles]\nlockstep_step_s = 4000\n", ["'lockstep_step_s'", "got 4000"]),
+        ("[vehicles]\nspeedup = 1e20\n", ["[vehicles]", "'speedup'", "at most 10000"]),
         ("[mission\n", ["not valid TOML"]),
     ],
 )
@@ -141,6 +146,13 @@ def test_bad_fields_name_the_file_table_and_field(tmp_path, text, needles) -> No
     assert str(p) in msg
     for needle in needles:
         assert needle in msg
+
+
+def test_vehicle_values_at_the_limits_of_the_launched_vehicles_load(tmp_path) -> None:
+    m = load_mission(write(tmp_path, "[vehicles]\naltitude_m = 120\nlockstep_step_s = 0.02\n"
+                                     "speedup = 10000\n"))
+    v = m.vehicles
+    assert (v.altitude_m, v.lockstep_step_s, v.speedup) == (120.0, 0.02, 10000.0)
 
 
 def test_overrides_are_checked_like_the_file(tmp_path) -> None:
