@@ -50,6 +50,7 @@ from sensor.vehicle_results import (
     TelemetryLostError,
     VehicleLinkError,
     VehicleTelemetry,
+    signing_hint,
 )
 from sim.vehicle.commands import MAV_CMD_TDE_STEP
 from sim.vehicle.config import VehicleError, check_endpoint
@@ -82,6 +83,7 @@ class VehicleLink:
         self.telemetry = VehicleTelemetry()
         self.statustexts: collections.deque[str] = collections.deque(maxlen=100)
         self._texts_heard = 0
+        self._vehicle_signs = False
         self._text_chunks = vt.StatusTextAssembler()
         self.bad_packets = 0
         self.altitude_m: float | None = None
@@ -174,6 +176,7 @@ class VehicleLink:
             return
         if (msg.get_srcSystem(), msg.get_srcComponent()) != (self.sysid, self.compid):
             return
+        self._vehicle_signs |= bool(msg.get_header().incompat_flags & ml.MAVLINK_IFLAG_SIGNED)
         if self.message_hook is not None:
             self.message_hook(msg)
         if vt.absorb_telemetry(self.telemetry, msg, time.monotonic()):
@@ -206,7 +209,8 @@ class VehicleLink:
                         msg.get_srcSystem(), msg.get_srcComponent()) == (self.sysid, self.compid):
                     return
         raise HeartbeatTimeoutError(
-            f"no HEARTBEAT from vehicle {self.sysid} on {self.endpoint} within {timeout:g} s")
+            f"no HEARTBEAT from vehicle {self.sysid} on {self.endpoint} within {timeout:g} s"
+            + self._signing_hint(silent=True))
 
     def _wait_ack(self, command: int, timeout: float) -> Any | None:
         deadline = time.monotonic() + timeout
@@ -246,7 +250,11 @@ class VehicleLink:
                 text = self.statustexts[-1] if self._texts_heard > texts_before else ""
                 raise CommandRejectedError(command, ack.result, text)
             return ack
-        raise CommandTimeoutError(command, self.retries + 1)
+        raise CommandTimeoutError(command, self.retries + 1, self._signing_hint(silent=False))
+
+    def _signing_hint(self, *, silent: bool) -> str:
+        return signing_hint(have_key=self.signing_key is not None, bad_packets=self.bad_packets,
+                            vehicle_signs=self._vehicle_signs, silent=silent)
 
     def set_mode_guided(self) -> None:
         self.command(ml.MAV_CMD_DO_SET_MODE, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -321,16 +329,13 @@ class VehicleLink:
                 self._recv(deadline - time.monotonic())
         return self._latest_ned()  # type: ignore[return-value]
 
-    def _cell_or_none(self) -> Cell | None:
-        """The cell of the latest sample already received (no waiting)."""
-        return vt.latest_cell(self.telemetry, self.geo)
-
     # -- moves ------------------------------------------------------------------------------------
     def _wait_settled(self, target: vt.Target, cell: Cell, timeout: float, after: int,
                       start_ms: int) -> MoveResult:
         def result(outcome: MoveOutcome, detail: str = "") -> MoveResult:
             elapsed = max(0, self.telemetry.time_boot_ms - start_ms) / 1000.0
-            return MoveResult(outcome, cell, self._cell_or_none(), elapsed, detail)
+            now = vt.latest_cell(self.telemetry, self.geo)
+            return MoveResult(outcome, cell, now, elapsed, detail)
 
         while True:
             if vt.settled(self.telemetry, target, after, self.arrive_tol_m):
@@ -357,7 +362,7 @@ class VehicleLink:
         except (CommandRejectedError, CommandTimeoutError) as e:
             outcome = MoveOutcome.REFUSED if isinstance(e, CommandRejectedError) \
                 else MoveOutcome.LINK_LOST
-            return MoveResult(outcome, cell, self._cell_or_none(), 0.0, str(e))
+            return MoveResult(outcome, cell, vt.latest_cell(self.telemetry, self.geo), 0.0, str(e))
         return self._wait_settled(target, cell, timeout, self.telemetry.position_samples,
                                   start_ms)
 

@@ -41,10 +41,26 @@ def _name(enum_name: str, value: int) -> str:
 
 
 class CommandTimeoutError(VehicleLinkError):
-    def __init__(self, command: int, attempts: int) -> None:
+    def __init__(self, command: int, attempts: int, hint: str = "") -> None:
         self.command = command
         name = "TDE_STEP" if command == MAV_CMD_TDE_STEP else _name("MAV_CMD", command)
-        super().__init__(f"no COMMAND_ACK for {name} after {attempts} attempts")
+        super().__init__(f"no COMMAND_ACK for {name} after {attempts} attempts{hint}")
+
+
+def signing_hint(*, have_key: bool, vehicle_signs: bool, bad_packets: int,
+                 silent: bool) -> str:
+    """Why a vehicle may not answer, as far as signing goes ('' when nothing points to
+    it): ``vehicle_signs`` when a signed message came from it, ``bad_packets`` failed the
+    link's signature check, ``silent`` when nothing at all was heard (a signed vehicle in
+    lockstep sends nothing to a link it ignores)."""
+    if not have_key and (vehicle_signs or silent):
+        who = "the vehicle signs its messages, so it" if vehicle_signs else \
+            "if the vehicle signs its link, it"
+        return (f"; {who} ignores unsigned requests: give the link its key "
+                f"(tde sensor --vehicle-signing-key-file)")
+    if have_key and bad_packets:
+        return f"; {bad_packets} packets failed the signature check: is it the vehicle's key?"
+    return ""
 
 
 class CommandRejectedError(VehicleLinkError):

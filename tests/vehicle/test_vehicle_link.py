@@ -352,3 +352,23 @@ def test_a_long_refusal_reason_reaches_the_link_whole(fleet) -> None:
     assert str(e.value).endswith("TDE_STEP refused with MAV_RESULT_DENIED: TDE_STEP to "
                                  "2147484000 ms is past the 2147483647 ms (24.8 days) an ack "
                                  "can carry; restart the vehicle")
+
+
+def test_a_link_without_the_key_of_a_signed_vehicle_gets_a_hint(fleet) -> None:
+    """It used to report only "no HEARTBEAT ... within 10 s" (lockstep: the signed vehicle
+    ignores the unsigned requests and so sends nothing) or a bare command timeout."""
+    _, lockstep = fleet(lockstep=True, signing_key=KEY, link={"lockstep": True})
+    with pytest.raises(HeartbeatTimeoutError, match="--vehicle-signing-key-file"):
+        lockstep.wait_heartbeat(1.0)
+    _, realtime = fleet(signing_key=KEY, link={"retries": 0})
+    realtime.wait_heartbeat(3.0)  # signed heartbeats are readable without the key
+    with pytest.raises(CommandTimeoutError, match="the vehicle signs its messages, so it "
+                                                  "ignores unsigned requests"):
+        realtime.check_home()
+    _, wrong = fleet(signing_key=KEY, link={"signing_key": hashlib.sha256(b"x").digest()})
+    with pytest.raises(HeartbeatTimeoutError, match="failed the signature check"):
+        wrong.wait_heartbeat(1.0)
+    _, unsigned = fleet(link={"retries": 0})
+    unsigned.wait_heartbeat(3.0)
+    with pytest.raises(CommandRejectedError):  # an unsigned vehicle: no hint where none fits
+        unsigned.command(4242)
