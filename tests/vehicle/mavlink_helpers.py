@@ -80,8 +80,13 @@ class Client:
         assert self.result(ml.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt) == R.MAV_RESULT_ACCEPTED
 
     def wait_altitude(self, alt: float, timeout: float = 5.0) -> Any | None:
-        return self.recv("GLOBAL_POSITION_INT", timeout,
-                         cond=lambda m: abs(m.relative_alt - alt * 1000) < 20)
+        """The first GLOBAL_POSITION_INT once the vehicle rests at ``alt`` m (a reached
+        vehicle reports exactly its target; a sample within a few mm may still be short)."""
+        lpn = self.recv("LOCAL_POSITION_NED", timeout, cond=lambda m: m.z == -alt)
+        if lpn is None:
+            return None
+        return self.recv("GLOBAL_POSITION_INT", 2.0,
+                         cond=lambda m: m.time_boot_ms >= lpn.time_boot_ms)
 
 
 def config(**kw: Any) -> VehicleConfig:
