@@ -305,9 +305,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         summary = run_launch(launch, mission, vehicles=args.vehicles or mission.vehicles.enabled,
                              timeout=args.timeout, show=_progress(mission, quiet=False))
-    finally:
         if sys.stderr.isatty():
             sys.stderr.write("\n")
+        failed = report_failed_sensors(summary, workdir)
+    finally:
         if not args.out:
             shutil.rmtree(workdir, ignore_errors=True)
     if args.json:
@@ -316,7 +317,21 @@ def run(args: argparse.Namespace) -> int:
         print(summary_line(summary))
         if args.out:
             print(f"summary.json, figures and logs in {args.out}/")
-    return 0 if summary["exit_status"].get("actor") == 0 else 3
+    if summary["exit_status"].get("actor") != 0:
+        return 3
+    return 2 if 2 in failed.values() else 0
+
+
+def report_failed_sensors(summary: dict[str, Any], workdir: Path) -> dict[int, int]:
+    """Say on stderr which Sensors exited with an error, with the end of their logs (read
+    before a temporary work folder goes); their exit statuses by id. The Actor runs on
+    without them, so the mission itself may end normally."""
+    failed = {int(sid): entry["exit_status"] for sid, entry in summary.get("sensors", {}).items()
+              if entry.get("exit_status") not in (0, None)}
+    for sid, status in sorted(failed.items()):
+        sys.stderr.write(f"tde launch: Sensor {sid} exited with status {status}; the end of "
+                         f"its log:\n{tail(workdir / 'logs' / f'sensor{sid}.log', 5)}\n")
+    return failed
 
 
 def run_launch(launch: Launch, mission: Any, *, vehicles: bool, timeout: float,
@@ -356,8 +371,11 @@ def _raise_interrupt(*_: object) -> None:
     raise KeyboardInterrupt
 
 
-def _progress(mission: Any, *, quiet: bool, stream: IO[str] = sys.stderr) -> Callable[[str], None]:
-    """Render the Actor's ROUND lines: a live line on a terminal, sparse lines in a log."""
+def _progress(mission: Any, *, quiet: bool, stream: IO[str] | None = None
+              ) -> Callable[[str], None]:
+    """Render the Actor's ROUND lines: a live line on a terminal, sparse lines in a log
+    (``stream``: standard error as it is at the call, not at import)."""
+    stream = stream if stream is not None else sys.stderr
     tty = stream.isatty()
     last_t = mission.params.T
     n = len(mission.sensor_ids)

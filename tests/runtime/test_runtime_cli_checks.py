@@ -94,3 +94,32 @@ def test_a_bad_mission_field_is_named_with_its_file(tmp_path, body, needle) -> N
         out = tde(*role, "--config", str(mission))
         assert out.returncode == 2, out.stderr
         assert f"{mission}: {needle}" in out.stderr and "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize(("sensor_status", "exit_status"), [(2, 2), (-9, 0), (0, 0)])
+def test_launch_reports_failed_sensors_and_exits_2_on_their_bad_input(
+        tmp_path, monkeypatch, capsys, sensor_status, exit_status) -> None:
+    """The Actor finishes without a Sensor that failed: the mission ends, but tde launch
+    says which Sensor failed and why (its log's end), and a Sensor's bad input (status 2)
+    makes the launch's status 2."""
+    import argparse
+
+    import sim.launch as launch
+
+    def fake_run_launch(run, mission, **_):
+        (run.workdir / "logs").mkdir(parents=True, exist_ok=True)
+        (run.workdir / "logs" / "sensor2.log").write_text("sensor2 ERROR the vehicle refused\n")
+        return {"exit_status": {"actor": 0, "sensor1": 0, "sensor2": sensor_status},
+                "sensors": {"1": {"exit_status": 0}, "2": {"exit_status": sensor_status}}}
+
+    monkeypatch.setattr(launch, "run_launch", fake_run_launch)
+    p = argparse.ArgumentParser()
+    launch.add_arguments(p)
+    args = p.parse_args(["--sensors", "2", "--json", "--out", str(tmp_path / "out")])
+    assert launch.run(args) == exit_status
+    err = capsys.readouterr().err
+    if sensor_status:
+        assert f"Sensor 2 exited with status {sensor_status}" in err
+        assert "the vehicle refused" in err and "Sensor 1" not in err
+    else:
+        assert "exited" not in err
