@@ -107,7 +107,7 @@ def _record(body: Any) -> LogRecord | str | None:
                 return None
             return LogRecord("end", int(rest[0]), position=(int(rest[1][0]), int(rest[1][1])),
                              counts=counts)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError, KeyError, IndexError):  # int(inf), {}[0]
         return None
     return None
 

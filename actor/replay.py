@@ -183,6 +183,6 @@ def fault_wrapped(plog: PayloadLog, spec: str | None) -> PayloadLog | CrashingLo
     if not spec:
         return plog
     point, _, t = spec.partition(":")
-    if not t.isdigit():
+    if not (t.isascii() and t.isdigit()):
         raise PayloadLogError(f"TDE_FAULT_ACTOR_CRASH: expected point:round, got {spec!r}")
     return CrashingLog(plog, point, int(t))

@@ -52,6 +52,7 @@ from common.messages import (
     SENSOR_KEY_PREFIX,
     PlanMessage,
     sensor_id_from_key,
+    sensor_id_from_text,
 )
 from common.mission import Mission
 from sim.episode import RoundRecord
@@ -110,9 +111,9 @@ class ActorRuntime:
     def alive_ids(self) -> set[int]:
         out = set()
         for key in self.bus.alive(SENSOR_PRESENCE_EXPR):
-            tail = key.rsplit("/", 1)[-1]
-            if tail.isdigit() and int(tail) in self.starts:
-                out.add(int(tail))
+            sid = sensor_id_from_text(key.rsplit("/", 1)[-1])
+            if sid is not None and sid in self.starts:
+                out.add(sid)
         return out
 
     def wait_join(self) -> None:

@@ -88,6 +88,10 @@ import scipy.sparse
 
 from common.errors import TdeError
 
+#: Largest template window side, cells (the paper's Sensor window is 7; the bound keeps a
+#: hostile codebook file from asking for a window the size of memory).
+MAX_SIDE = 63
+
 
 class CodebookError(TdeError, ValueError):
     """A template or codebook is malformed; the message names the file, template and fault."""
@@ -120,8 +124,10 @@ class Template:
             raise CodebookError(f"{where}: the name must be a non-empty string")
         for side in ("height", "width"):
             value = getattr(self, side)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1 or value % 2 == 0:
-                raise CodebookError(f"{where}: {side} must be an odd integer >= 1, got {value!r}")
+            if (not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= MAX_SIDE
+                    or value % 2 == 0):
+                raise CodebookError(f"{where}: {side} must be an odd integer in 1..{MAX_SIDE}, "
+                                    f"got {value!r}")
         groups = _check_groups(where, self.groups, self.height, self.width)
         object.__setattr__(self, "groups", groups)
         members = np.fromiter((q for g in groups for q in g), dtype=np.int64)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import functools
 import math
 import re
+import tokenize
 import zipfile
 from pathlib import Path
 
@@ -115,8 +116,9 @@ def _header_field(lines: list[str], i: int, key: str, path: Path) -> str:
 
 def _header_int(lines: list[str], i: int, key: str, path: Path) -> int:
     value = _header_field(lines, i, key, path)
-    if not re.fullmatch(r"[0-9]+", value) or int(value) < 1:
-        raise MapError(f"{path}: line {i + 1}: {key} must be a positive integer, got {value!r}")
+    if not re.fullmatch(r"[0-9]{1,9}", value) or int(value) < 1:
+        raise MapError(f"{path}: line {i + 1}: {key} must be a positive integer (at most 9 "
+                       f"digits), got {value[:20]!r}")
     return int(value)
 
 
@@ -138,8 +140,10 @@ def load_npy_map(path: str | Path) -> GridMap:
         loaded = np.load(path, mmap_mode="r", allow_pickle=False)
     except OSError as e:
         raise MapError(f"{path}: cannot read .npy file: {e.strerror or e}") from None
-    except (ValueError, EOFError, zipfile.BadZipFile) as e:
-        raise MapError(f"{path}: not a valid .npy array file ({e})") from None
+    except (ValueError, EOFError, zipfile.BadZipFile, SyntaxError, tokenize.TokenError,
+            TypeError, OverflowError) as e:  # numpy parses the header as a Python literal
+        raise MapError(f"{path}: not a valid .npy array file ({type(e).__name__}: "
+                       f"{str(e)[:200]})") from None
     if not isinstance(loaded, np.ndarray):
         loaded.close()
         raise MapError(f"{path}: holds an .npz archive, expected a single .npy array")

@@ -41,8 +41,17 @@ def sensor_id_from_key(key: str, prefix: str = "") -> int | None:
     head = f"{prefix}{SENSOR_KEY_PREFIX}/"
     if not key.startswith(head):
         return None
-    tail = key[len(head):]
-    return int(tail) if tail.isdigit() and len(tail) <= 3 else None
+    return sensor_id_from_text(key[len(head):])
+
+
+def sensor_id_from_text(text: str) -> int | None:
+    """The Sensor id written as ``text`` the way :func:`sensor_key` writes it (ASCII digits,
+    no leading zero, 1-255), else None: ``'²'`` or ``'٣'`` (``str.isdigit`` says yes,
+    ``int`` then fails or reads another id) and ``'001'`` are not ids."""
+    if not (text.isascii() and text.isdigit() and len(text) <= 3) or text[0] == "0":
+        return None
+    value = int(text)
+    return value if value <= 255 else None
 
 
 class MessageError(TdeError, ValueError):

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from common.grid import Cell
 from common.params import ConfigError
+from common.tomlfile import toml_value
 
 
 class MissionError(ConfigError):
@@ -121,7 +121,4 @@ class _Reader:
 
 
 def _toml_value(text: str) -> Any:
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
+    return toml_value(text)

@@ -149,6 +149,11 @@ def _coerce(source: str, key: str, _type: object, value: Any) -> Any:
     return float(value)
 
 
+#: Largest Sensor horizon T, rounds (the paper's is 60): a route of T + 1 cells is built
+#: up front.
+MAX_T = 100_000
+
+
 def _check(p: Params) -> None:
     def need(ok: bool, name: str, what: str) -> None:
         if not ok:
@@ -159,15 +164,16 @@ def _check(p: Params) -> None:
     need(p.a >= 0, "a", "must be >= 0")
     need(0 <= p.eps <= 1, "eps", "must lie in [0, 1]")
     need(p.v > 0, "v", "must be > 0")
-    need(0 < p.gamma < 1, "gamma", "must lie in (0, 1)")
+    # above 0.999 value iteration needs > ~10^4 sweeps per Sensor and round (minutes)
+    need(0 < p.gamma <= 0.999, "gamma", "must lie in (0, 0.999]")
     need(0 <= p.beta <= 1, "beta", "must lie in [0, 1]")
     need(p.lambda_per_cell >= 0, "lambda_per_cell", "must be >= 0")
     need(p.n_m >= 2 and p.n_m % 2 == 0 and p.n_m <= 64, "n_m", "must be an even integer in [2, 64]")
     need(1 <= p.n_a <= 16, "n_a", "must be an integer in [1, 16]")
     for name in ("actor_view", "sensor_view"):
         side = getattr(p, name)
-        need(side >= 1 and side % 2 == 1, name, "must be an odd integer >= 1")
-    need(p.T >= 0, "T", "must be >= 0")
+        need(1 <= side <= 63 and side % 2 == 1, name, "must be an odd integer in 1..63")
+    need(0 <= p.T <= MAX_T, "T", f"must lie in 0..{MAX_T}")
     need(p.ell >= 0, "ell", "must be >= 0")
     need(p.connectivity in (4, 8), "connectivity", "must be 4 or 8")
     need(0 < p.vi_tol < 1, "vi_tol", "must lie in (0, 1)")

@@ -74,7 +74,11 @@ def load_ros_map(yaml_path: str | Path, *, unknown: float = 0.5) -> GridMap:
     text = _read_text(yaml_path, "map YAML", "utf-8")
     cfg = _ros_config(_parse_flat_yaml(text, yaml_path), yaml_path)
     image_path = yaml_path.parent / cfg["image"]
-    if not image_path.is_file():
+    try:
+        is_file = image_path.is_file()
+    except OSError as e:  # e.g. a name over 255 bytes
+        raise MapError(f"{yaml_path}: image file {str(image_path)[:200]!r}: {e.strerror}") from None
+    if not is_file:
         raise MapError(f"{yaml_path}: image file {str(image_path)!r} is missing or not a file")
     pixels, maxval = parse_pgm(_read_bytes(image_path, "PGM image"), image_path)
     values = _ros_occupancy(pixels, maxval, cfg, float(unknown), image_path)
@@ -243,7 +247,8 @@ def _pgm_ascii(body: bytes, width: int, height: int, src) -> np.ndarray:
     if len(tokens) != width * height:
         raise MapError(f"{src}: P2 PGM has {len(tokens)} pixel values, header "
                        f"({width}x{height}) needs {width * height}")
-    bad = next((t for t in tokens if not t.isdigit()), None)
+    # (bytes.isdigit is ASCII only; more than 5 digits is above any maxval, 65535)
+    bad = next((t for t in tokens if not t.isdigit() or len(t) > 5), None)
     if bad is not None:
-        raise MapError(f"{src}: P2 PGM pixel value {bad[:20]!r} is not a non-negative integer")
+        raise MapError(f"{src}: P2 PGM pixel value {bad[:20]!r} is not an integer in 0..65535")
     return np.array([int(t) for t in tokens], dtype=np.int64).reshape(height, width)

@@ -25,5 +25,16 @@ def read_toml(path: str | Path, error: type[TdeError], *, what: str = "file") ->
         raise error(f"{p}: is a directory, not a {what}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise error(f"{p}: not valid TOML: {e}") from None
+    except RecursionError:  # tomllib recurses once per nested array or inline table
+        raise error(f"{p}: not valid TOML here: arrays or tables nested too deeply") from None
     except OSError as e:
         raise error(f"{p}: cannot read: {e}") from None
+
+
+def toml_value(text: str) -> Any:
+    """``text`` read as one TOML value (``--set KEY=VALUE``), or the text itself when it is
+    not one (too deep a nesting included): the field's own check then refuses it."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except (tomllib.TOMLDecodeError, RecursionError):
+        return text

@@ -208,7 +208,11 @@ def _check_tls_files(config: zenoh.Config, origin: str) -> None:
         value = get(config, f"transport/link/tls/{name}")
         if not (isinstance(value, str) and value):
             continue
-        if not Path(value).is_file():
+        try:
+            present = Path(value).is_file()
+        except OSError as e:  # e.g. a name over 255 bytes
+            raise ZenohConfigError(f"{origin}: transport/link/tls/{name}: {e.strerror}") from None
+        if not present:
             raise ZenohConfigError(f"{origin}: transport/link/tls/{name}: no such file {value}")
         want = "PRIVATE KEY-----" if name.endswith("private_key") else "CERTIFICATE-----"
         # (-----BEGIN PRIVATE KEY-----, -----BEGIN EC PRIVATE KEY-----, ...)
@@ -224,11 +228,53 @@ def _check_tls_files(config: zenoh.Config, origin: str) -> None:
             )
 
 
+#: Limits on a json5 file before zenoh parses it: ~40000 nested brackets crash zenoh's
+#: parser with a stack overflow (SIGSEGV, measured); real configs are a few kB, 6 deep.
+MAX_CONFIG_BYTES = 1 << 20
+MAX_CONFIG_DEPTH = 64
+
+
+def json5_depth(text: str) -> int:
+    """The deepest nesting of ``[``/``{`` in json5 ``text`` (strings and comments skipped)."""
+    depth = deepest = i = 0
+    n = len(text)
+    while i < n:
+        ch = text[i]
+        if ch in "\"'":
+            i += 1
+            while i < n and text[i] != ch:
+                i += 2 if text[i] == "\\" else 1
+        elif text.startswith("//", i):
+            i = text.find("\n", i)
+            i = n if i < 0 else i
+        elif text.startswith("/*", i):
+            i = text.find("*/", i + 2)
+            i = n if i < 0 else i + 1
+        elif ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+        i += 1
+    return deepest
+
+
 def load_file(path: str | Path) -> zenoh.Config:
     """Read a json5 configuration file (unknown keys are errors)."""
     p = Path(path)
     if not p.is_file():
         raise ZenohConfigError(f"{p}: no such zenoh config file")
+    try:
+        size = p.stat().st_size
+        text = p.read_bytes().decode("utf-8", errors="replace") if size <= MAX_CONFIG_BYTES else ""
+    except OSError as e:
+        raise ZenohConfigError(f"{p}: cannot read: {e.strerror or e}") from None
+    if size > MAX_CONFIG_BYTES:
+        raise ZenohConfigError(f"{p}: {size} bytes, more than a zenoh config needs "
+                               f"({MAX_CONFIG_BYTES})")
+    if json5_depth(text) > MAX_CONFIG_DEPTH:  # zenoh's parser would overflow its stack
+        raise ZenohConfigError(f"{p}: arrays or objects nested more than {MAX_CONFIG_DEPTH} "
+                               f"deep")
     try:
         return zenoh.Config.from_file(str(p))
     except zenoh.ZError as e:

@@ -303,9 +303,6 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def _toml_value(text: str):
-    import tomllib
+    from common.tomlfile import toml_value
 
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
+    return toml_value(text)

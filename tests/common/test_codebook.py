@@ -164,6 +164,7 @@ def test_template_lookup_is_one_based():
         ((), 3, 3, "k = 0"),
         (((0,),), 4, 3, "height must be an odd integer"),
         (((0,),), 3, 0, "width must be an odd integer"),
+        (((0,),), 3, 2**63 - 1, r"width must be an odd integer in 1\.\.63"),
         (((0.5,),), 3, 3, "non-integer"),
     ],
 )

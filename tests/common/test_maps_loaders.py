@@ -207,7 +207,8 @@ def test_ros_yaml_bad_lines(tmp_path: Path) -> None:
     (b"P5\n99999999999 1\n255\n\x00", "at most 9 digits"),
     (b"P5\n2 1\n100\n\x00\xc8", "row 0, col 1 is 200 > maxval 100"),
     (b"P2\n2 2\n255\n1 2 3\n", "has 3 pixel values"),
-    (b"P2\n2 1\n255\n1 -2\n", "'-2' is not a non-negative integer"),
+    (b"P2\n2 1\n255\n1 -2\n", "'-2' is not an integer in 0..65535"),
+    (b"P2\n2 1\n255\n1 " + b"9" * 20 + b"\n", "is not an integer in 0..65535"),
 ])
 def test_pgm_errors_name_the_image(tmp_path: Path, data: bytes, match: str) -> None:
     path = write_ros(tmp_path, None, image_bytes=data)
@@ -240,6 +241,7 @@ def test_movingai_hand_worked(tmp_path: Path) -> None:
     ("type grid\nheight 1\nwidth 2\nmap\n..\n", "line 1: expected 'type octile'"),
     ("type octile\nheight two\nwidth 2\nmap\n..\n", "line 2: height must be a positive integer"),
     ("type octile\nheight 1\nwidth 0\nmap\n\n", "line 3: width must be a positive integer"),
+    ("type octile\nheight " + "9" * 5000 + "\nwidth 2\nmap\n..\n", "at most 9 digits"),
     ("type octile\nwidth 2\nheight 1\nmap\n..\n", "line 2: expected 'height <value>'"),
     ("type octile\nheight 1\nwidth 2\nmaps\n..\n", "line 4: expected 'map'"),
     ("type octile\nheight 3\nwidth 2\nmap\n..\n..\n", "2 map rows, header says height 3"),
@@ -321,6 +323,29 @@ def test_npy_garbled_files(tmp_path: Path) -> None:
     (tmp_path / "z.npz").rename(path)
     assert_map_error(load_map, path, names=path, match=".npz archive")
     assert_map_error(load_map, tmp_path / "no.npy", names="no.npy", match="cannot read")
+
+
+
+@pytest.mark.parametrize("header", [
+    "{'descr': '<f8', 'fortran_order': False, 'shape': (2, -323), }",  # OverflowError
+    "{'descr': '<f8', 'fortran_order': False, 'shape': (True, 2), }",  # TypeError
+    "{'descr': '<f8', 'fortran_order': False, 'shape': (2, 2), ",      # SyntaxError
+    "{1: 2}",                                                            # not the keys
+    "{'descr': '<f8', 'fortran_order': False, 'shape': (2, 2)} " + "'" * 3,  # TokenError
+])
+def test_npy_header_that_numpy_cannot_parse_is_a_map_error(tmp_path: Path, header: str) -> None:
+    """numpy parses the .npy header as a Python literal and lets its errors through."""
+    path = tmp_path / "h.npy"
+    text = header.encode() + b" " * (118 - len(header)) + b"\n"
+    path.write_bytes(b"\x93NUMPY\x01\x00" + len(text).to_bytes(2, "little") + text + b"\0" * 32)
+    assert_map_error(load_map, path, names=path, match="not a valid .npy")
+
+
+def test_ros_yaml_image_name_too_long_for_the_file_system(tmp_path: Path) -> None:
+    path = tmp_path / "m.yaml"
+    path.write_text(f"image: {'a' * 300}.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n"
+                    "negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    assert_map_error(load_map, path, names=path, match="image file")
 
 
 @FUZZ

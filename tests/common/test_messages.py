@@ -61,3 +61,20 @@ def test_sensor_keys() -> None:
     assert sensor_id_from_key("s/x") is None
     assert sensor_id_from_key("p") is None
     assert sensor_id_from_key("s/12345") is None
+    # str.isdigit() holds for these, but they are not ids as sensor_key writes them
+    for tail in ("\u00b2", "\u0663", "\uff17", "001", "0", "256", ""):
+        assert sensor_id_from_key("s/" + tail) is None, tail
+
+
+def test_the_actor_ignores_presence_tokens_that_are_not_sensor_ids() -> None:
+    """A token l/s/\u00b3 (str.isdigit, but no int) must not kill the Actor's join wait."""
+    from actor.runtime import ActorRuntime
+    from common.bus import InMemoryHub
+    from common.mission import mission_from_mapping
+
+    hub = InMemoryHub()
+    rt = ActorRuntime(mission_from_mapping({"mission": {"method": "tde", "sensors": 1}}),
+                      hub.bus("actor"))
+    for tail in ("\u00b3", "01", "1"):
+        hub.bus(f"n{tail}").declare_token(f"l/s/{tail}")
+    assert rt.alive_ids() == {1}

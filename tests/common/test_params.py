@@ -34,6 +34,9 @@ def test_toml_roundtrip(tmp_path) -> None:
     ("text", "needle"),
     [
         ("gamma = 1.0", "'gamma'"),
+        ("gamma = 0.99999", "must lie in (0, 0.999]"),
+        ("actor_view = 1099511627777", "must be an odd integer in 1..63"),
+        ("T = 30000000", "'T' must lie in 0..100000"),
         ("eps = 2", "'eps'"),
         ("n_m = 23", "'n_m'"),
         ("sensor_view = 6", "'sensor_view'"),
@@ -66,3 +69,10 @@ def test_params_are_frozen() -> None:
     with pytest.raises(AttributeError):
         DEFAULT_PARAMS.a = 1.0  # type: ignore[misc]
     assert Params(ell=2).replace(ell=3).ell == 3
+
+
+def test_deeply_nested_toml_is_a_config_error_not_a_recursion_error(tmp_path) -> None:
+    f = tmp_path / "deep.toml"
+    f.write_text("[params]\nx = " + "[" * 2000 + "]" * 2000 + "\n")
+    with pytest.raises(ConfigError, match="nested too deeply"):
+        load_params(f)

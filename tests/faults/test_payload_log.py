@@ -60,6 +60,24 @@ def test_round_trip_by_hand_worked_bytes(tmp_path) -> None:
     assert rounds[1].position is None and rounds[1].payloads == (("s/2", bytes(range(256))),)
 
 
+@pytest.mark.parametrize("record", [
+    ["payload", float("inf"), "s/1", b"x"],   # int(inf): OverflowError
+    ["begin", 1, [float("-inf")]],
+    ["end", 1, [float("inf"), 0]],
+    ["end", 1, {"a": 0, "b": 1}],             # a map as the position: KeyError
+])
+def test_a_well_framed_record_with_hostile_values_ends_the_log_there(tmp_path, record) -> None:
+    """A record with a valid CRC but values no record can have is garbled: the log ends
+    before it, as for a torn tail (no OverflowError or KeyError out of the reader)."""
+    path = tmp_path / "a.log"
+    write_sample(path).close()
+    good = path.read_bytes()
+    path.write_bytes(good + frame(record))
+    c = read_log(path)
+    assert c.valid_bytes == len(good) and c.skipped_bytes == len(frame(record))
+    assert len(c.records) == 6
+
+
 def test_torn_last_record_is_skipped_and_cut_off_on_reopen(tmp_path) -> None:
     path = tmp_path / "a.log"
     write_sample(path).close()

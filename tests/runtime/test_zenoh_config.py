@@ -15,6 +15,7 @@ from common.zenoh_config import (
     check_endpoint,
     free_tcp_port,
     get,
+    json5_depth,
     make_config,
     tcp_endpoint,
 )
@@ -153,3 +154,18 @@ def test_endpoints_written_in_a_json5_file_are_checked_too(tmp_path, key) -> Non
     per_mode = _write(tmp_path, f'{{ {key}: {{ endpoints: {{ peer: ["tcp/1.2.3.4:99999"] }} }} }}')
     with pytest.raises(ZenohConfigError, match="port 0-65535"):
         make_config(path=per_mode)
+
+
+def test_a_json5_file_nested_too_deeply_is_refused_before_zenoh_parses_it(tmp_path) -> None:
+    """~40000 nested brackets crash zenoh's parser (SIGSEGV); the check refuses them first."""
+    deep = _write(tmp_path, "{ a: " + "[" * 40000 + "]" * 40000 + " }")
+    with pytest.raises(ZenohConfigError, match="nested more than 64 deep"):
+        make_config(path=deep)
+    shipped = (ROOT / "deploy" / "security" / "actor.json5").read_text()
+    assert json5_depth(shipped) < 64
+    assert json5_depth('{ s: "[[[[", /* {{{ */ t: [1] // [[[\n }') == 2
+
+
+def test_a_tls_file_name_too_long_for_the_file_system_is_a_config_error() -> None:
+    with pytest.raises(ZenohConfigError, match="root_ca_certificate"):
+        make_config(extra={"transport/link/tls/root_ca_certificate": "/tmp/" + "a" * 300})
