@@ -104,7 +104,14 @@ class SensorLogic:
 
     def _next_cell(self, plan: PlanMessage, position: Cell, weights: np.ndarray) -> Cell:
         if self.policy == "predefined":
-            return self.route[min(plan.t + 1, len(self.route) - 1)]
+            # the route's cell of round t + 1; after skipped rounds (a lost plan, a late
+            # join) it is further away: one move towards it, along the row first
+            goal = self.route[min(plan.t + 1, len(self.route) - 1)]
+            dr, dc = goal[0] - position[0], goal[1] - position[1]
+            if abs(dr) + abs(dc) <= 1:
+                return goal
+            step = (int(np.sign(dr)), 0) if dr else (0, int(np.sign(dc)))
+            return (position[0] + step[0], position[1] + step[1])
         if self.policy == "central":
             code = plan.actions.get(self.sensor_id, int(SensorAction.STAY))
             action = SensorAction(code) if code in SensorAction._value2member_map_ else None
@@ -164,6 +171,12 @@ class SensorNode:
         if plan.done:
             self.done = True
             return None
+        cells = self.logic.map_shape[0] * self.logic.map_shape[1]
+        if len(plan.path) > cells:  # a shortest path visits a cell at most once
+            self.rejected += 1
+            log.warning("sensor %d: rejected plan %d: a path of %d cells on a map of %d",
+                        self.logic.sensor_id, plan.t, len(plan.path), cells)
+            return None
         if plan.t == self.logic.last_round and self.steps:
             # the same round again (an Actor restarted mid-round re-sends its plan): send
             # the same payload again, never a new one; the Actor drops duplicates
@@ -180,8 +193,13 @@ class SensorNode:
             log.warning("sensor %d: round %d failed: %s", self.logic.sensor_id, plan.t, e)
             return None
         self.bus.publish(self.key, step.payload)
-        self.body.move_to(step.target)
         self.steps.append(step)
+        try:
+            self.body.move_to(step.target)
+        except TdeError as e:  # the body stays where it is; its next position says so
+            self.rejected += 1
+            log.warning("sensor %d: round %d: cannot move to %s: %s", self.logic.sensor_id,
+                        plan.t, step.target, e)
         return step
 
     def poll(self, timeout: float | None = None) -> list[SensorStep]:
