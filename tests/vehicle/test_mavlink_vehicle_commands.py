@@ -275,18 +275,26 @@ def test_signing_key_text() -> None:
 # -- failsafe (manual clock: no wall time involved) ------------------------------------------
 
 
+def pumper(v: Vehicle, clock: ManualClock):
+    """One serving step of ``v`` after ``seconds`` on its manual clock (input, physics,
+    failsafe), as :meth:`Vehicle.service` does in real time."""
+    def pump(seconds: float = 0.0) -> None:
+        v.wait_input(0.05)
+        v.handle_incoming()
+        clock.sleep(seconds)
+        v.advance_to(clock.now())
+        v.check_failsafe()
+
+    return pump
+
+
 @pytest.mark.mavlink
 def test_failsafe_holds_position_and_reports_it() -> None:
     clock = ManualClock()
     v = Vehicle(config(failsafe_timeout_s=2.0), ["udpin:127.0.0.1:0"], clock)
     c = Client(client_endpoint(v.endpoints[0]))
     try:
-        def pump(seconds: float = 0.0) -> None:
-            v.wait_input(0.05)
-            v.handle_incoming()
-            clock.sleep(seconds)
-            v.advance_to(clock.now())
-            v.check_failsafe()
+        pump = pumper(v, clock)
 
         def command(*args: float) -> int:
             c.conn.mav.command_long_send(SYSID, 0, int(args[0]), 0,
@@ -326,20 +334,13 @@ def test_failsafe_holds_position_and_reports_it() -> None:
         v.close()
 
 
-
-
 @pytest.mark.mavlink
 def test_failsafe_lets_a_landing_carry_on() -> None:
     clock = ManualClock()
     v = Vehicle(config(failsafe_timeout_s=2.0), ["udpin:127.0.0.1:0"], clock)
     c = Client(client_endpoint(v.endpoints[0]))
     try:
-        def pump(seconds: float = 0.0) -> None:
-            v.wait_input(0.05)
-            v.handle_incoming()
-            clock.sleep(seconds)
-            v.advance_to(clock.now())
-            v.check_failsafe()
+        pump = pumper(v, clock)
 
         c.hello()
         pump()
