@@ -27,6 +27,7 @@ import json
 import re
 import secrets
 import socket
+import ssl
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -226,6 +227,18 @@ def _check_tls_files(config: zenoh.Config, origin: str) -> None:
                 f"{origin}: transport/link/tls/{name}: {value} holds no PEM {kind} "
                 f"(no '-----BEGIN ...{want}' line)"
             )
+    for side in ("connect", "listen"):  # a node's key must be its certificate's
+        cert = get(config, f"transport/link/tls/{side}_certificate")
+        key = get(config, f"transport/link/tls/{side}_private_key")
+        if isinstance(cert, str) and cert and isinstance(key, str) and key:
+            try:
+                ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT).load_cert_chain(cert, key)
+            except ssl.SSLError as e:
+                raise ZenohConfigError(
+                    f"{origin}: transport/link/tls/{side}_private_key {key} does not go with "
+                    f"{side}_certificate {cert} ({e.reason or e}): the peer would refuse the "
+                    f"handshake in silence"
+                ) from None
 
 
 #: Limits on a json5 file before zenoh parses it: ~40000 nested brackets crash zenoh's

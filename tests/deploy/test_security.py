@@ -150,6 +150,18 @@ def test_make_certs_issues_ca_signed_certificates(pki: Path) -> None:
     assert (pki / "sensor-1.key").stat().st_mode & 0o077 == 0  # keys are private
 
 
+def test_a_key_that_is_not_the_certificates_is_named_before_any_dialling(pki: Path) -> None:
+    """The peer would refuse the handshake, and the dialling node retry in silence."""
+    from common.zenoh_config import ZenohConfigError, make_config
+
+    pair = {"transport/link/tls/connect_certificate": str(pki / "sensor-1.crt"),
+            "transport/link/tls/connect_private_key": str(pki / "sensor-1.key")}
+    make_config(extra=pair)
+    wrong = {**pair, "transport/link/tls/connect_private_key": str(pki / "sensor-2.key")}
+    with pytest.raises(ZenohConfigError, match=r"sensor-2\.key does not go with .*sensor-1\.crt"):
+        make_config(extra=wrong)
+
+
 def test_make_certs_refuses_a_bad_san_and_leaves_no_half_made_node(tmp_path) -> None:
     out = subprocess.run(["bash", str(MAKE_CERTS), str(tmp_path), "actor=IP:999.1.1.1"],
                          capture_output=True, text=True, timeout=60)

@@ -134,9 +134,7 @@ def test_a_key_file_holding_a_certificate_is_named_before_any_dialling(tmp_path)
     cert.write_text("-----BEGIN CERTIFICATE-----\nMIIB\n-----END CERTIFICATE-----\n")
     key = tmp_path / "sensor.key"
     key.write_text("-----BEGIN EC PRIVATE KEY-----\nMHc\n-----END EC PRIVATE KEY-----\n")
-    good = {"transport/link/tls/connect_certificate": str(cert),
-            "transport/link/tls/connect_private_key": str(key)}
-    make_config(extra=good)
+    # (a real pair that goes together: tests/deploy/test_security.py)
     swapped = {"transport/link/tls/connect_certificate": str(key),
                "transport/link/tls/connect_private_key": str(cert)}
     with pytest.raises(ZenohConfigError, match=r"connect_certificate: .* holds no PEM certificate"):
