@@ -54,15 +54,28 @@ class NsProc(Proc):
         threading.Thread(target=self._read, daemon=True).start()
 
 
-def start_mission(net: EmulatedNetwork, tmp_path: Path, args: list[str], sensors: int
-                  ) -> tuple[NsProc, list[NsProc]]:
-    actor = NsProc(net, "actor", ["actor", *args, "--zenoh-config", str(ACTOR_CONF),
+def with_lease(tmp_path: Path, conf: Path, lease_ms: int) -> Path:
+    """A copy of a shipped json5 file with another ``transport/link/tx/lease``."""
+    text = conf.read_text()
+    assert "lease: 1000," in text
+    out = tmp_path / f"{conf.stem}-lease{lease_ms}.json5"
+    out.write_text(text.replace("lease: 1000,", f"lease: {lease_ms},"))
+    return out
+
+
+def start_mission(net: EmulatedNetwork, tmp_path: Path, args: list[str], sensors: int,
+                  *, lease_ms: int | None = None) -> tuple[NsProc, list[NsProc]]:
+    actor_conf, sensor_conf = ACTOR_CONF, SENSOR_CONF
+    if lease_ms is not None:
+        actor_conf = with_lease(tmp_path, ACTOR_CONF, lease_ms)
+        sensor_conf = with_lease(tmp_path, SENSOR_CONF, lease_ms)
+    actor = NsProc(net, "actor", ["actor", *args, "--zenoh-config", str(actor_conf),
                                   "--ready-lines", "--no-baseline", "--out",
                                   str(tmp_path / "actor")], tmp_path / "actor.log")
     actor.wait_line(lambda line: line.startswith("READY"), timeout=30)
     endpoint = f"tcp/{net.address('actor')}:7447"
     ss = [NsProc(net, f"s{i}", ["sensor", "--id", str(i), *args, "--zenoh-config",
-                                str(SENSOR_CONF), "--connect", endpoint, "--ready-lines",
+                                str(sensor_conf), "--connect", endpoint, "--ready-lines",
                                 "--stats", str(tmp_path / f"sensor{i}.json")],
                  tmp_path / f"sensor{i}.log") for i in range(1, sensors + 1)]
     return actor, ss
@@ -99,7 +112,10 @@ def test_ten_percent_loss_on_every_sensor_link_mission_completes_nothing_malform
     args = mission_file(tmp_path, SMALL)
     loss = LinkSpec(loss_pct=10)
     with network({"s1": loss, "s2": loss}) as (net, procs):
-        actor, ss = start_mission(net, tmp_path, args, 2)
+        # A lossy link needs a lease longer than TCP's retransmission back-off: with the
+        # shipped 1 s one, three losses of one segment in a row (0.2 + 0.4 + 0.8 s) expire
+        # it and drop the Sensor (seen once in a fresh-clone run)
+        actor, ss = start_mission(net, tmp_path, args, 2, lease_ms=3000)
         procs += [actor, *ss]
         t0 = time.monotonic()
         actor.wait_line(lambda line: line == "DONE", timeout=50)
