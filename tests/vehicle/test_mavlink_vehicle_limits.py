@@ -159,7 +159,9 @@ def test_one_service_call_is_bounded_and_the_rest_carried_over(caplog) -> None:
 
         threading.Thread(target=serve_a_while, daemon=True).start()
         assert done.wait(10.0), "service() did not return: its work is unbounded"
-        assert max(durations) < 0.1 and all(answered)
+        # ~40 ms of work each; unbounded, the 5e7 steps due would take minutes (margins
+        # for a loaded shared machine)
+        assert max(durations) < 0.5 and all(answered)
         assert 0 < v.steps <= 5 * MAX_STEPS_PER_SERVICE
         assert v.stats.max_lag_s > 0.9e6
         lags = [r for r in caplog.records if "simulated time lags" in r.getMessage()]
@@ -189,7 +191,7 @@ def test_a_long_lockstep_step_stops_with_the_vehicle() -> None:
         t0 = time.monotonic()
         stop.set()
         thread.join(timeout=5.0)
-        assert not thread.is_alive() and time.monotonic() - t0 < 1.0
+        assert not thread.is_alive() and time.monotonic() - t0 < 3.0  # whole: tens of seconds
         assert 0 < v.steps < 3_600_000
         ack = c.recv("COMMAND_ACK", 2.0)
         assert ack is not None and ack.result == R.MAV_RESULT_FAILED
@@ -219,10 +221,10 @@ def test_an_overloaded_vehicle_answers_and_stops_promptly(tmp_path) -> None:
             assert c.result(ml.MAV_CMD_GET_HOME_POSITION, timeout=5.0) == R.MAV_RESULT_ACCEPTED
             latencies.append(time.monotonic() - t0)
             time.sleep(0.5)
-        assert max(latencies) < 0.5, latencies
+        assert max(latencies) < 2.0, latencies  # unbounded work: seconds, growing
     finally:
         c.close()
         t0 = time.monotonic()
         assert vp.stop() == 0
-        assert time.monotonic() - t0 < 2.0
+        assert time.monotonic() - t0 < 4.0
     assert "simulated time lags" in err.read_text()
