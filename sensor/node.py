@@ -157,6 +157,7 @@ class SensorNode:
         self.plans = bus.subscribe(prefix + PLAN_KEY, capacity=64)
         self.rejected = 0
         self.resent = 0
+        self.stale = 0  # plans of a round already passed (late or repeated deliveries)
         self.steps: list[SensorStep] = []
         self.done = False
 
@@ -171,6 +172,13 @@ class SensorNode:
         if plan.done:
             self.done = True
             return None
+        horizon = self.logic.params.T
+        if plan.t > horizon:  # the Actor plans for Sensors at t = 0..T only
+            self.rejected += 1
+            log.warning("sensor %d: rejected plan %d: past the Sensors' horizon T = %d "
+                        "(it would make every later plan stale)",
+                        self.logic.sensor_id, plan.t, horizon)
+            return None
         cells = self.logic.map_shape[0] * self.logic.map_shape[1]
         if len(plan.path) > cells:  # a shortest path visits a cell at most once
             self.rejected += 1
@@ -184,7 +192,8 @@ class SensorNode:
             self.resent += 1
             return None
         if plan.t < self.logic.last_round:
-            return None  # stale round
+            self.stale += 1
+            return None
         try:
             position = self.body.position()
             step = self.logic.step(plan, position, self.body.sense(position))

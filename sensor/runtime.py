@@ -76,6 +76,7 @@ class SensorReport:
     outcome: str = "running"  # done | stopped | actor_lost
     rounds: list[SensorRound] = field(default_factory=list)
     rejected_plans: int = 0
+    stale_plans: int = 0  # plans of a round already passed, dropped
     thetas_allowed: list[int] = field(default_factory=list)
     link: dict[str, Any] | None = None
     wire: dict[str, int] = field(default_factory=dict)
@@ -278,6 +279,7 @@ def run_sensor(
             throttled.scheduler.close()
         bus.flush(1.0)
     report.rejected_plans = node.rejected
+    report.stale_plans = node.stale
     if shaper is not None:
         c = shaper.counters()
         report.link = {**asdict(c), "budget": asdict(link_cfg)}

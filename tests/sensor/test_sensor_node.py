@@ -30,7 +30,7 @@ def test_repeated_plan_gets_the_same_payload_and_stale_ones_nothing() -> None:
     assert node.handle(plan) is None  # round 0 is stale now
     got = [m.payload for m in uplink.drain()]
     assert len(got) == 3 and got[0] == got[1] != got[2]
-    assert len(node.steps) == 2 and node.resent == 1
+    assert len(node.steps) == 2 and node.resent == 1 and node.stale == 1
     assert body.trajectory == [(5, 5), (5, 6), (5, 6)]
 
 
@@ -51,6 +51,18 @@ def test_a_plan_path_longer_than_the_map_is_rejected() -> None:
     path = tuple((r % 16, c % 16) for r in range(17) for c in range(16))  # 272 > 256 cells
     assert node.handle(PlanMessage(t=0, path=path, actions={}).encode()) is None
     assert node.rejected == 1 and node.steps == []
+
+
+def test_a_plan_past_the_horizon_is_rejected_and_later_plans_still_run() -> None:
+    """Sensors act at t = 0..T; a plan of a later round (T = 20 here, the u16 round field
+    allows 65535) must not become the Sensor's last round, which would drop every real
+    plan after it as stale."""
+    node, _ = _node()
+    assert node.handle(PlanMessage(t=65535, path=((2, 2),), actions={}).encode()) is None
+    assert node.rejected == 1 and node.steps == []
+    assert node.handle(PlanMessage(t=20, path=((2, 2),), actions={}).encode()) is not None
+    assert node.handle(PlanMessage(t=21, path=((2, 2),), actions={}).encode()) is None
+    assert node.rejected == 2 and len(node.steps) == 1 and node.stale == 0
 
 
 def test_a_predefined_route_sensor_rejoins_its_route_after_skipped_rounds() -> None:
