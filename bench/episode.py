@@ -10,7 +10,10 @@ with the pruned run, and the two results must be identical: the ratio
 whole reproduction (100 episodes of each Table 1 column and each Table 2
 column, AS and FI run in both square directions) divides the summed episode
 times by the number of workers (2 by default; the pool has no other
-overhead worth counting at this scale).
+overhead worth counting at this scale). The same projection of the time spent inside
+Clarabel's own calls (:func:`common.solver.solver_clock`: constructor and solve, not
+the adapter's Python) is ``projected_clarabel_s``: as long as the decoder solves the
+same problems with Clarabel, no speed-up of the Python side can go below it.
 
 ``--profile`` (on by default) runs the first Scenario-1 episode once more under
 cProfile and reports where its time goes, as shares of the profiled episode: the
@@ -32,6 +35,7 @@ import time
 from common.argtypes import nonneg_int, pos_int
 from common.maps import default_map
 from common.params import Params
+from common.solver import solver_clock
 from sim.episode import run_episode
 from sim.experiments import SCENARIOS, episode_starts
 from sim.methods import method
@@ -58,11 +62,13 @@ PARTS = (
 
 
 def _timed(grid, params, variant, direction, starts):
-    """(wall seconds, the episode's summary) of one episode."""
-    t0 = time.perf_counter()
-    r = run_episode(grid, params.replace(ell=variant.ell),
-                    method(variant.method, direction=direction or "cw"), starts)
-    return time.perf_counter() - t0, r.summary()
+    """(wall seconds, the episode's summary, seconds inside Clarabel) of one episode."""
+    with solver_clock() as clock:
+        t0 = time.perf_counter()
+        r = run_episode(grid, params.replace(ell=variant.ell),
+                        method(variant.method, direction=direction or "cw"), starts)
+        dt = time.perf_counter() - t0
+    return dt, r.summary(), clock.clarabel_s
 
 
 def profile_shares(grid, params, variant, starts) -> dict[str, float]:
@@ -84,28 +90,35 @@ def run(args: argparse.Namespace) -> int:
     grid, params = default_map(), Params()
     s1 = SCENARIOS["scenario1"]
     l10 = next(v for v in s1.variants if v.label == "l = 10")
-    times, exhaustive = [], []
+    times, exhaustive, inside = [], [], []
     for i in range(args.repeats):
         starts = episode_starts(args.seed, i, s1.n_sensors, grid, params)
-        dt, pruned = _timed(grid, params, l10, "", starts)
-        dt_all, full = _timed(grid, params.replace(encoder_prune=False), l10, "", starts)
+        dt, pruned, solver_s = _timed(grid, params, l10, "", starts)
+        dt_all, full, _ = _timed(grid, params.replace(encoder_prune=False), l10, "", starts)
         if pruned != full:
             raise RuntimeError(f"episode {i}: the pruned encoder changed the result")
         times.append(dt)
         exhaustive.append(dt_all)
-        print(f"scenario1 l=10 episode {i + 1}/{args.repeats}: {dt:.2f} s "
-              f"(every candidate decoded: {dt_all:.2f} s)", file=sys.stderr)
+        inside.append(solver_s)
+        print(f"scenario1 l=10 episode {i + 1}/{args.repeats}: {dt:.2f} s, {solver_s:.2f} s "
+              f"in Clarabel (every candidate decoded: {dt_all:.2f} s)", file=sys.stderr)
     per_variant: dict[str, float] = {}
+    per_variant_solver: dict[str, float] = {}
     for scenario in SCENARIOS.values():
         starts = episode_starts(args.seed, 0, scenario.n_sensors, grid, params)
         for v in scenario.variants:
+            key = f"{scenario.name}/{v.label}"
             if v is l10:
-                per_variant[f"{scenario.name}/{v.label}"] = statistics.median(times)
+                per_variant[key] = statistics.median(times)
+                per_variant_solver[key] = statistics.median(inside)
                 continue
-            total = sum(_timed(grid, params, v, d, starts)[0] for d in v.directions)
-            per_variant[f"{scenario.name}/{v.label}"] = total
-            print(f"{scenario.name} {v.label}: {total:.2f} s", file=sys.stderr)
+            runs = [_timed(grid, params, v, d, starts) for d in v.directions]
+            per_variant[key] = sum(r[0] for r in runs)
+            per_variant_solver[key] = sum(r[2] for r in runs)
+            print(f"{scenario.name} {v.label}: {per_variant[key]:.2f} s, "
+                  f"{per_variant_solver[key]:.2f} s in Clarabel", file=sys.stderr)
     projected = args.sims * sum(per_variant.values()) / args.workers
+    solver_floor = args.sims * sum(per_variant_solver.values()) / args.workers
     shares = None
     if args.profile:
         shares = profile_shares(grid, params, l10,
@@ -117,6 +130,8 @@ def run(args: argparse.Namespace) -> int:
         "prune_speedup": statistics.median(e / p for e, p in zip(exhaustive, times, strict=True)),
         "per_variant_episode_s": per_variant,
         "projected_full_reproduction_s": projected,
+        "per_variant_clarabel_s": per_variant_solver,
+        "projected_clarabel_s": solver_floor,
         "sims": args.sims,
         "workers": args.workers,
         "profile_shares": shares,
@@ -128,7 +143,9 @@ def run(args: argparse.Namespace) -> int:
               f"over {len(times)}; every candidate decoded: "
               f"{out['episode_s_median_no_prune']:.2f} s ({out['prune_speedup']:.2f}x)")
         print(f"projected Table 1 + Table 2 ({args.sims} episodes per column, "
-              f"{args.workers} workers): {projected / 60:.1f} min")
+              f"{args.workers} workers): {projected / 60:.1f} min, of which "
+              f"{solver_floor / 60:.1f} min inside Clarabel's own calls (with Clarabel and "
+              f"these solves, a faster Python side cannot go below it)")
         if shares:
             print("where a profiled l = 10 episode spends its time: " + ", ".join(
                 f"{k.replace('_', ' ')} {100 * v:.0f} %" for k, v in shares.items())

@@ -149,9 +149,10 @@ def _coerce(source: str, key: str, _type: object, value: Any) -> Any:
     return float(value)
 
 
-#: Largest Sensor horizon T, rounds (the paper's is 60): a route of T + 1 cells is built
+#: Largest Sensor horizon T, rounds (the paper's is 60): the Sensors send at t = 0..T and
+#: the payload header carries t in 16 bits (common.codec); a route of T + 1 cells is built
 #: up front.
-MAX_T = 100_000
+MAX_T = 65_535
 
 
 def _check(p: Params) -> None:

@@ -5,7 +5,8 @@ a product, in this order, of a zero cone (``n_zero`` rows), a non-negative cone
 (``n_nonneg`` rows) and second-order cones of the given sizes (``{(t, y): ||y|| <= t}``,
 ``t`` first), through Clarabel's native Python API (no modelling layer). Clarabel's
 status is mapped explicitly onto :class:`SolverStatus`; bad problem data or settings
-raise :class:`SolverError`. No other module talks to Clarabel.
+raise :class:`SolverError`. No other module talks to Clarabel. :func:`solver_clock`
+measures the time spent inside Clarabel's calls (for ``tde bench episode``).
 
 :func:`solve_ball_projection` / :func:`solve_ball_projection_lazily` solve a
 :class:`common.projection.BallProjection` (the decoder's QP) with Clarabel, one unknown per
@@ -16,7 +17,10 @@ its certificate and the other methods live in :mod:`common.projection` and
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import contextvars
+import time
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from enum import Enum
 
@@ -70,6 +74,41 @@ class ConicSolution:
     z: np.ndarray  # dual variables, one per row of A (``P x + q + A^T z = 0``)
 
 
+@dataclass
+class SolverClock:
+    """Time spent inside Clarabel while :func:`solver_clock` is active.
+
+    ``clarabel_s`` is the wall time of Clarabel's own calls (its constructor, which
+    copies, equilibrates and analyses the KKT matrix, plus ``solve``), seconds;
+    ``solve_s`` the part Clarabel reports as its ``solve_time``; ``iterations`` the
+    interior-point iterations summed over ``calls`` problems. The adapter's own Python
+    work (building the cones and the CSC matrices) is not counted.
+    """
+
+    calls: int = 0
+    iterations: int = 0
+    clarabel_s: float = 0.0
+    solve_s: float = 0.0
+
+
+_CLOCKS: contextvars.ContextVar[tuple[SolverClock, ...]] = contextvars.ContextVar(
+    "tde_solver_clocks", default=()
+)
+
+
+@contextlib.contextmanager
+def solver_clock() -> Iterator[SolverClock]:
+    """Count every :func:`solve_conic` call of this thread (or task) into a new
+    :class:`SolverClock` until the block ends; nested clocks all count. Observation only:
+    no result depends on it."""
+    clock = SolverClock()
+    token = _CLOCKS.set((*_CLOCKS.get(), clock))
+    try:
+        yield clock
+    finally:
+        _CLOCKS.reset(token)
+
+
 def map_status(status: object) -> SolverStatus:
     """Canonical status of a Clarabel ``SolverStatus`` (or its name)."""
     name = str(status).rsplit(".", 1)[-1]
@@ -113,19 +152,24 @@ def solve_conic(
     cones.extend(clarabel.SecondOrderConeT(int(s)) for s in soc_sizes)
     opts = _settings(settings)
     try:
-        solver = clarabel.DefaultSolver(
+        data = (
             _upper_csc(P),
             np.asarray(q, dtype=np.float64),
             A if sp.issparse(A) and A.format == "csc" else sp.csc_matrix(A),
             np.asarray(b, dtype=np.float64),
-            cones,
-            opts,
         )
-        sol = solver.solve()
+        t0 = time.perf_counter()
+        sol = clarabel.DefaultSolver(*data, cones, opts).solve()
     except (KeyboardInterrupt, SystemExit):
         raise
     except BaseException as e:  # Clarabel's Rust panics arrive as BaseException
         raise SolverError(f"Clarabel rejected the problem: {e}") from e
+    elapsed = time.perf_counter() - t0
+    for clock in _CLOCKS.get():
+        clock.calls += 1
+        clock.iterations += int(sol.iterations)
+        clock.clarabel_s += elapsed
+        clock.solve_s += float(sol.solve_time)
     status = map_status(sol.status)
     return ConicSolution(
         x=np.asarray(sol.x, dtype=np.float64),

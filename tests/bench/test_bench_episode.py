@@ -5,7 +5,7 @@ from __future__ import annotations
 from bench.episode import PARTS, profile_shares
 from common.maps import default_map
 from common.params import Params
-from sim.experiments import SCENARIOS, episode_starts
+from sim.experiments import SCENARIOS, Variant, episode_starts
 
 
 def test_profile_shares_are_disjoint_parts_of_the_episode_with_clarabel_inside_the_decodes():
@@ -21,3 +21,17 @@ def test_profile_shares_are_disjoint_parts_of_the_episode_with_clarabel_inside_t
         "action_selection"]
     assert outer <= 1.0 + 1e-9
     assert shares["clarabel"] <= shares["encoder"] + shares["actor_decode"] + 1e-9
+
+
+def test_timed_episode_reports_the_time_inside_clarabel_within_its_wall_time():
+    from bench.episode import _timed
+
+    grid, params = default_map(), Params().replace(T=4)
+    s1 = SCENARIOS["scenario1"]
+    l10 = next(v for v in s1.variants if v.label == "l = 10")
+    starts = episode_starts(0, 0, s1.n_sensors, grid, params)
+    dt, summary, clarabel_s = _timed(grid, params, l10, "", starts)
+    assert summary["bits_total"] > 0  # Sensors sent quantised payloads: the Actor solved
+    assert 0.0 < clarabel_s < dt
+    dt_u, _, clarabel_u = _timed(grid, params, Variant("Uninformed", "uninformed"), "", [])
+    assert clarabel_u == 0.0 < dt_u  # exact observations only: no solver call

@@ -36,7 +36,8 @@ def test_toml_roundtrip(tmp_path) -> None:
         ("gamma = 1.0", "'gamma'"),
         ("gamma = 0.99999", "must lie in (0, 0.999]"),
         ("actor_view = 1099511627777", "must be an odd integer in 1..63"),
-        ("T = 30000000", "'T' must lie in 0..100000"),
+        ("T = 30000000", "'T' must lie in 0..65535"),
+        ("T = 65536", "'T' must lie in 0..65535"),
         ("eps = 2", "'eps'"),
         ("n_m = 23", "'n_m'"),
         ("sensor_view = 6", "'sensor_view'"),
@@ -76,3 +77,24 @@ def test_deeply_nested_toml_is_a_config_error_not_a_recursion_error(tmp_path) ->
     f.write_text("[params]\nx = " + "[" * 2000 + "]" * 2000 + "\n")
     with pytest.raises(ConfigError, match="nested too deeply"):
         load_params(f)
+
+
+def test_the_largest_horizon_is_the_largest_round_a_payload_header_carries() -> None:
+    """Sensors send at t = 0..T; the header's u16 round field must hold t = T."""
+    import numpy as np
+
+    from common.codebook import default_codebook
+    from common.codec import CodecError, PayloadFormat, SensorMessage, encode_message
+    from common.params import MAX_T
+
+    cb, fmt = default_codebook(), PayloadFormat.from_params(DEFAULT_PARAMS)
+    k = cb.template(1).k
+
+    def msg(t: int) -> SensorMessage:
+        return SensorMessage(sensor_id=1, t=t, position=(3, 3), theta=1,
+                             mean=np.full(k, 0.5), variance=np.zeros(k))
+
+    assert Params(T=MAX_T).T == MAX_T
+    assert encode_message(msg(MAX_T), cb, fmt)
+    with pytest.raises(CodecError, match="t must be an integer"):
+        encode_message(msg(MAX_T + 1), cb, fmt)
