@@ -101,7 +101,10 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
-    """A ZenohBus (peer mode by default): json5 file < mission [network] < flags."""
+    """A ZenohBus (peer mode by default): json5 file < mission [network] < flags.
+
+    Returns the bus, its framing-bytes function, the endpoints it listens on and the
+    ``zenoh.Config`` it was opened with."""
     from common.zenoh_bus import ZenohBus, ZenohBusError, framing_bytes
     from common.zenoh_config import (
         ZenohSettings,
@@ -150,4 +153,4 @@ def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
             key, n, sn_resolution=sn if sn in ("8bit", "16bit", "32bit", "64bit") else "32bit"
         )
 
-    return bus, framing, endpoints
+    return bus, framing, endpoints, config

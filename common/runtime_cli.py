@@ -78,7 +78,7 @@ def run_actor_cmd(args: argparse.Namespace) -> int:
         plog = fault_wrapped(plog, os.environ.get("TDE_FAULT_ACTOR_CRASH"))
     stop = install_stop(args)
     try:
-        bus, framing, endpoints = open_bus(args, mission, "actor", "actor")
+        bus, framing, endpoints, _ = open_bus(args, mission, "actor", "actor")
     except BaseException:
         if plog is not None:
             plog.close()
@@ -163,6 +163,13 @@ def write_actor_outputs(
 
 
 # ------------------------------------------------------------------ tde sensor
+def tls_diagnosis(config: Any) -> list[str]:
+    """One line per ``tls/`` connect endpoint of ``config`` whose TLS handshake fails."""
+    from common.zenoh_tls_probe import diagnose_connect
+
+    return [f"{p.endpoint}: {p.reason}" for p in diagnose_connect(config) if not p.ok]
+
+
 def run_sensor_cmd(args: argparse.Namespace) -> int:
     from sensor.runtime import SimulatedBody, fly_vehicle, land_vehicle, run_sensor, sensor_logic
     from sim.world import World
@@ -202,7 +209,7 @@ def run_sensor_cmd(args: argparse.Namespace) -> int:
     else:
         body = SimulatedBody(world, start)
     try:
-        bus, _, _ = open_bus(args, mission, "sensor", f"sensor{args.id}")
+        bus, _, _, config = open_bus(args, mission, "sensor", f"sensor{args.id}")
         try:
             report = run_sensor(
                 mission,
@@ -212,6 +219,7 @@ def run_sensor_cmd(args: argparse.Namespace) -> int:
                 logic=logic,
                 stop=stop,
                 on_ready=lambda: _line(args, f"READY sensor {args.id}"),
+                diagnose=lambda: tls_diagnosis(config),
             )
         finally:
             bus.close()

@@ -349,6 +349,15 @@ def check_endpoint(endpoint: str, what: str = "endpoint") -> str:
     return endpoint
 
 
+def ip_endpoint_parts(endpoint: str) -> tuple[str, str, int] | None:
+    """``(protocol, host, port)`` of an IP endpoint ``PROTO/HOST:PORT[?...][#...]`` (the
+    brackets of an IPv6 host removed), or None when it is not one."""
+    m = _IP_ENDPOINT.fullmatch(endpoint)
+    if m is None:
+        return None
+    return m.group(1), m.group(2).strip("[]"), int(m.group(3))
+
+
 def ephemeral_port(endpoint: str) -> bool:
     """True if ``endpoint`` is an IP endpoint with port 0 (the OS picks the port on bind)."""
     m = _IP_ENDPOINT.fullmatch(endpoint)

@@ -30,6 +30,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -76,6 +77,7 @@ class SensorReport:
     outcome: str = "running"  # done | stopped | actor_lost
     rounds: list[SensorRound] = field(default_factory=list)
     rejected_plans: int = 0
+    diagnosis: list[str] = field(default_factory=list)  # why no Actor came (TLS probe)
     stale_plans: int = 0  # plans of a round already passed, dropped
     thetas_allowed: list[int] = field(default_factory=list)
     link: dict[str, Any] | None = None
@@ -246,11 +248,15 @@ def run_sensor(
     stop: threading.Event | None = None,
     poll_s: float = 0.05,
     on_ready: Any = None,
+    diagnose: Callable[[], list[str]] | None = None,
 ) -> SensorReport:
     """Serve the mission as Sensor ``sensor_id`` on ``bus`` with ``body`` until it ends.
 
     The caller owns (and closes) ``bus``; everything published here is flushed
     before returning. ``on_ready()`` is called once the presence token is out.
+    ``diagnose()`` (``tde sensor``: a TLS probe of the connect endpoints) is called once,
+    in a background thread, when no Actor has appeared for :func:`diagnose_after_s`;
+    each line it returns is logged as a warning and kept in ``report.diagnosis``.
     """
     stop = stop or threading.Event()
     if logic is None:
@@ -272,7 +278,8 @@ def run_sensor(
     if on_ready is not None:
         on_ready()
     try:
-        report.outcome = _serve(mission, bus, node, metered, throttled, report, stop, poll_s)
+        report.outcome = _serve(mission, bus, node, metered, throttled, report, stop, poll_s,
+                                diagnose)
     finally:
         if throttled is not None:
             throttled.flush(2.0)
@@ -289,12 +296,36 @@ def run_sensor(
     return report
 
 
+#: Seconds without any Actor before a Sensor diagnoses its links (``diagnose``).
+DIAGNOSE_AFTER_S = 5.0
+#: How long a Sensor giving up waits for a diagnosis still running, seconds.
+DIAGNOSIS_WAIT_S = 10.0
+
+
+def diagnose_after_s(mission: Mission) -> float:
+    """How long a Sensor waits for a first Actor before it diagnoses its links, seconds:
+    :data:`DIAGNOSE_AFTER_S`, or half the join timeout when that is shorter."""
+    return min(DIAGNOSE_AFTER_S, 0.5 * mission.join_timeout_s)
+
+
+def _diagnosis(sid: int, diagnose: Callable[[], list[str]], report: SensorReport) -> None:
+    try:
+        lines = diagnose()
+    except Exception as e:  # a diagnosis must never stop the Sensor
+        log.warning("sensor %d: link diagnosis failed: %s", sid, e)
+        return
+    for line in lines:
+        log.warning("sensor %d: no Actor yet; %s", sid, line)
+    report.diagnosis = list(lines)
+
+
 def _serve(mission: Mission, bus: Bus, node: SensorNode, metered: _MeteredBus,
            throttled: ThrottledBus | None, report: SensorReport, stop: threading.Event,
-           poll_s: float) -> str:
+           poll_s: float, diagnose: Callable[[], list[str]] | None = None) -> str:
     sid = node.logic.sensor_id
     actor_seen = False
-    lost_since: float | None = time.monotonic()  # not seen yet counts as lost since start
+    began = lost_since = time.monotonic()  # not seen yet counts as lost since start
+    probe: threading.Thread | None = None
     while not stop.is_set():
         msg = node.plans.get(timeout=poll_s)
         if msg is None:
@@ -302,10 +333,18 @@ def _serve(mission: Mission, bus: Bus, node: SensorNode, metered: _MeteredBus,
                 actor_seen, lost_since = True, None
                 continue
             lost_since = lost_since or time.monotonic()
+            if (diagnose is not None and not actor_seen
+                    and time.monotonic() - began > diagnose_after_s(mission)):
+                probe = threading.Thread(target=_diagnosis, args=(sid, diagnose, report),
+                                         name=f"sensor{sid}-diagnosis", daemon=True)
+                probe.start()
+                diagnose = None
             limit = mission.actor_lost_s if actor_seen else mission.join_timeout_s
             if time.monotonic() - lost_since > limit:
                 log.warning("sensor %d: %s for %.1f s; stopping", sid,
                             "the Actor has been gone" if actor_seen else "no Actor", limit)
+                if probe is not None:  # its finding belongs in the report
+                    probe.join(timeout=DIAGNOSIS_WAIT_S)
                 return "actor_lost"
             continue
         actor_seen, lost_since = True, None

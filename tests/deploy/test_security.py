@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
-import shutil
 import subprocess
 import time
 from pathlib import Path
@@ -31,28 +29,6 @@ LOOPBACK = "127.0.0.1"
 SENSORS_IN_ACL = (1, 2, 3)
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(90)]
-
-
-@pytest.fixture(scope="module")
-def pki(tmp_path_factory) -> Path:
-    """CA + actor (SAN IP:127.0.0.1) + sensor-1/2/9 + an impostor, and a self-signed rogue."""
-    if shutil.which("openssl") is None:
-        if os.environ.get("CI") == "true":
-            pytest.fail("CI must run the TLS tests: openssl is not installed")
-        pytest.skip("openssl is not installed (apt-get install -y openssl)")
-    d = tmp_path_factory.mktemp("pki")
-    names = [f"actor=IP:{LOOPBACK}", "sensor-1", "sensor-2", "sensor-9", f"impostor=IP:{LOOPBACK}"]
-    subprocess.run(["bash", str(MAKE_CERTS), "-d", "2", str(d), *names], check=True,
-                   capture_output=True, timeout=60)
-    # Not from the CA: self-signed, and it even claims a legitimate Sensor's name.
-    subprocess.run(
-        ["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256",
-         "-nodes", "-days", "2", "-subj", "/CN=sensor-1", "-addext",
-         f"subjectAltName=DNS:sensor-1,IP:{LOOPBACK}", "-keyout", str(d / "rogue.key"),
-         "-out", str(d / "rogue.crt")],
-        check=True, capture_output=True, timeout=60,
-    )
-    return d
 
 
 def tls_files(pki: Path, name: str, ca: str = "ca") -> dict[str, str]:

@@ -191,6 +191,44 @@ def test_a_sensor_gives_up_without_an_actor_and_when_the_actor_is_lost() -> None
     assert reports[1].outcome == "actor_lost"
 
 
+def test_a_sensor_without_an_actor_diagnoses_once_and_keeps_the_finding(caplog) -> None:
+    """``diagnose`` (tde sensor: the TLS probe) runs once, after half the join timeout here,
+    in the background; its lines are logged and land in the report even when the Sensor
+    gives up before the probe is done. A diagnosis that fails stops nothing."""
+    import logging
+
+    from sensor.runtime import diagnose_after_s
+
+    m = Mission(join_timeout_s=0.4, actor_lost_s=0.3).override(sensors=1)
+    assert diagnose_after_s(m) == 0.2 and diagnose_after_s(Mission()) == 5.0
+    p = m.run_params()
+    world = World(m.grid, actor_view=p.actor_view, sensor_view=p.sensor_view)
+    logic, start = sensor_logic(m, 1)
+    calls: list[float] = []
+    t0 = time.monotonic()
+
+    def slow() -> list[str]:
+        calls.append(time.monotonic() - t0)
+        time.sleep(0.5)  # still probing when the join timeout ends the wait
+        return ["tls/10.0.0.1:7447: why"]
+
+    with caplog.at_level(logging.WARNING, logger="tde.sensor"):
+        report = run_sensor(m, 1, InMemoryHub().bus("s1"), SimulatedBody(world, start),
+                            logic=logic, diagnose=slow)
+    assert report.outcome == "actor_lost" and report.diagnosis == ["tls/10.0.0.1:7447: why"]
+    assert len(calls) == 1 and calls[0] >= 0.2
+    assert "no Actor yet; tls/10.0.0.1:7447: why" in caplog.text
+
+    def broken() -> list[str]:
+        raise RuntimeError("probe bug")
+
+    logic, start = sensor_logic(m, 1)
+    report = run_sensor(m, 1, InMemoryHub().bus("s1"), SimulatedBody(world, start),
+                        logic=logic, diagnose=broken)
+    assert report.outcome == "actor_lost" and report.diagnosis == []
+    assert "link diagnosis failed: probe bug" in caplog.text
+
+
 def test_a_flood_of_bad_payloads_does_not_flood_the_log() -> None:
     import logging
 
