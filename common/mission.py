@@ -158,6 +158,20 @@ class Mission:
                     f"{grid.height}x{grid.width} map for a {p.sensor_view}x{p.sensor_view} view"
                 )
 
+    def check_vehicles(self) -> None:
+        """Check the [vehicles] geometry against the map: every Sensor's vehicle, whose home
+        is its start cell, must be able to place the map on the Earth
+        (:class:`sim.vehicle.geo.GeoFrame`: at most ``MAX_MAP_EXTENT_M`` across)."""
+        from sim.vehicle.geo import GeoError, GeoFrame
+
+        for sid, cell in self.sensor_starts().items():
+            try:
+                GeoFrame(map_shape=self.grid.shape, home_cell=cell,
+                         cell_size_m=self.vehicles.cell_size_m)
+            except GeoError as e:
+                raise MissionError(f"{self.source}: [vehicles] field 'cell_size_m' "
+                                   f"(Sensor {sid}'s vehicle): {e}") from None
+
     # -- overrides -------------------------------------------------------------
     def override(self, *, seed: int | None = None, sensors: int | None = None,
                  method: str | None = None, ell: int | None = None,

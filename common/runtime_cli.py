@@ -185,6 +185,7 @@ def run_sensor_cmd(args: argparse.Namespace) -> int:
             check_endpoint(args.vehicle)
         except VehicleError as e:
             raise TdeError(f"--vehicle: {e}") from None
+        mission.check_vehicles()
     if args.vehicle_signing_key_file is not None and args.vehicle is None:
         raise TdeError("--vehicle-signing-key-file is the key of a --vehicle: give --vehicle too")
     vehicle_key = _vehicle_key(args)

@@ -290,6 +290,8 @@ def run(args: argparse.Namespace) -> int:
     from common.runtime_cli import summary_line
 
     mission = load_cli_mission(args)  # fail on bad input before starting anything
+    if args.vehicles or mission.vehicles.enabled:
+        mission.check_vehicles()
     if not args.timeout > 0:  # also refuses nan
         raise UserError("--timeout must be > 0 seconds")
     workdir = args.out or Path(tempfile.mkdtemp(prefix="tde-launch-"))

@@ -237,3 +237,27 @@ def test_map_unknown_sets_the_value_of_a_ros_maps_unknown_cells(tmp_path) -> Non
     np.testing.assert_array_equal(wall[~unknown], default[~unknown])
     with pytest.raises(MissionError, match="'map_unknown' must lie in"):
         load_mission(write(tmp_path, text + "map_unknown = 1.5\n"))
+
+
+def test_vehicle_geometry_too_large_for_the_earth_frame_is_named_before_any_start(
+        tmp_path) -> None:
+    """64 cells of 2 km are 128 km across, over the vehicles' 100 km map limit: tde launch
+    --vehicles and tde sensor --vehicle refuse it at once, naming the field; without
+    vehicles the mission runs (the cell size is unused)."""
+    import subprocess
+    import sys
+
+
+    p = write(tmp_path, "[mission]\nsensors = 1\n[vehicles]\ncell_size_m = 2000\n")
+    m = load_mission(p)
+    m.check()
+    with pytest.raises(MissionError, match=r"\[vehicles\] field 'cell_size_m' \(Sensor 1's "
+                                           r"vehicle\): .*128000 m across"):
+        m.check_vehicles()
+    Mission().check_vehicles()  # the defaults: 64 x 5 m
+    for argv in (["launch", "--vehicles"], ["sensor", "--id", "1", "--vehicle",
+                                            "udpout:127.0.0.1:14550"]):
+        out = subprocess.run([sys.executable, "-m", "common.cli", *argv, "--config", str(p)],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2, out.stderr
+        assert "[vehicles] field 'cell_size_m'" in out.stderr and "Traceback" not in out.stderr
