@@ -15,6 +15,10 @@ Clarabel's own calls (:func:`common.solver.solver_clock`: constructor and solve,
 the adapter's Python) is ``projected_clarabel_s``: as long as the decoder solves the
 same problems with Clarabel, no speed-up of the Python side can go below it.
 
+``--tolerances`` records the Clarabel problems of one Greedy episode and solves them
+again at the decoder's tolerances, Clarabel's default and 1e-6, side by side: how much
+a looser solver could save.
+
 ``--profile`` (on by default) runs the first Scenario-1 episode once more under
 cProfile and reports where its time goes, as shares of the profiled episode: the
 encoder (with its decodes), the Actor's decode, its planner, the Sensor action
@@ -33,6 +37,7 @@ import sys
 import time
 
 from common.argtypes import nonneg_int, pos_int
+from common.decoder import CLARABEL_SETTINGS
 from common.maps import default_map
 from common.params import Params
 from common.solver import solver_clock
@@ -49,6 +54,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--no-profile", dest="profile", action="store_false",
                    help="skip the profiled episode (where the time goes)")
+    p.add_argument("--tolerances", action="store_true",
+                   help="also solve one Greedy episode's Clarabel problems again at looser "
+                        "tolerances, side by side")
+
+
+#: (label, Clarabel settings) of ``--tolerances``: the decoder's, Clarabel's default, looser
+TOLERANCES: tuple[tuple[str, dict[str, object] | None], ...] = (
+    ("decoder 1e-10", CLARABEL_SETTINGS),
+    ("Clarabel default 1e-8", None),
+    ("1e-6", {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-6}),
+)
+
+
+def tolerance_sweep(grid, params, variant, starts) -> dict[str, dict[str, float]]:
+    """Time inside Clarabel for the problems of one episode, solved again at each of
+    :data:`TOLERANCES` in turn (the same problems, one after the other)."""
+    with solver_clock(record=True) as rec:
+        _timed(grid, params, variant, "", starts)
+    out = {}
+    for label, settings in TOLERANCES:
+        with solver_clock() as clock:
+            for problem in rec.problems or ():
+                problem.solve(settings)
+        out[label] = {"problems": clock.calls, "clarabel_s": clock.clarabel_s,
+                      "iterations": clock.iterations}
+    return out
 
 
 #: (label, file suffix, function name) of the parts ``--profile`` reports
@@ -123,6 +154,11 @@ def run(args: argparse.Namespace) -> int:
     if args.profile:
         shares = profile_shares(grid, params, l10,
                                 episode_starts(args.seed, 0, s1.n_sensors, grid, params))
+    sweep = None
+    if args.tolerances:
+        greedy = next(v for v in s1.variants if v.label == "Greedy")
+        sweep = tolerance_sweep(grid, params, greedy,
+                                episode_starts(args.seed, 0, s1.n_sensors, grid, params))
     out = {
         "episode_s_median": statistics.median(times),
         "episode_s_all": times,
@@ -135,6 +171,7 @@ def run(args: argparse.Namespace) -> int:
         "sims": args.sims,
         "workers": args.workers,
         "profile_shares": shares,
+        "tolerances": sweep,
     }
     if args.json:
         print(json.dumps(out))
@@ -150,4 +187,9 @@ def run(args: argparse.Namespace) -> int:
             print("where a profiled l = 10 episode spends its time: " + ", ".join(
                 f"{k.replace('_', ' ')} {100 * v:.0f} %" for k, v in shares.items())
                 + " (Clarabel is inside the encoder and the Actor decode)")
+        if sweep:
+            ours = sweep[TOLERANCES[0][0]]["clarabel_s"]
+            print("one Greedy episode's Clarabel problems solved again: " + ", ".join(
+                f"{label} {r['clarabel_s']:.2f} s ({ours / r['clarabel_s']:.2f}x, "
+                f"{r['iterations']} iterations)" for label, r in sweep.items()))
     return 0

@@ -32,9 +32,9 @@ the structure:
    what the projection violates (:func:`common.projection_newton.active_set_newton`),
    certified the same way;
 5. what remains (components with quantised means, and uncertified ones) goes to Clarabel
-   through :func:`common.solver.solve_ball_projection_lazily`: cones are added as the
+   through :func:`common.projection_clarabel.solve_ball_projection_lazily`: cones are added as the
    answer violates them, so only the binding ones reach the solver, and in components
-   with quantised means interchangeable cells (:func:`common.solver.symmetry_classes`)
+   with quantised means interchangeable cells (:func:`common.projection_clarabel.symmetry_classes`)
    share one unknown. Tolerances
    ``CLARABEL_SETTINGS`` (1e-10, see there).
 
@@ -62,8 +62,9 @@ from common.decoder_deduce import (
     verify_fixed,
 )
 from common.projection import ActiveSet, Multipliers, project_affine
+from common.projection_clarabel import solve_ball_projection_lazily
 from common.projection_newton import active_set_newton
-from common.solver import SolverStatus, solve_ball_projection_lazily
+from common.solver import SolverStatus
 
 __all__ = ["DecodeError", "DecodeResult", "DecodeStatus", "decode"]
 

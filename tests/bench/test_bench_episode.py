@@ -35,3 +35,19 @@ def test_timed_episode_reports_the_time_inside_clarabel_within_its_wall_time():
     assert 0.0 < clarabel_s < dt
     dt_u, _, clarabel_u = _timed(grid, params, Variant("Uninformed", "uninformed"), "", [])
     assert clarabel_u == 0.0 < dt_u  # exact observations only: no solver call
+
+
+def test_tolerance_sweep_solves_the_same_problems_at_each_tolerance():
+    from bench.episode import TOLERANCES, tolerance_sweep
+
+    grid, params = default_map(), Params().replace(T=3)
+    s1 = SCENARIOS["scenario1"]
+    greedy = next(v for v in s1.variants if v.label == "Greedy")
+    sweep = tolerance_sweep(grid, params, greedy, episode_starts(0, 0, s1.n_sensors, grid, params))
+    assert list(sweep) == [label for label, _ in TOLERANCES]
+    counts = {r["problems"] for r in sweep.values()}
+    assert len(counts) == 1 and counts.pop() > 0
+    assert all(r["clarabel_s"] > 0 and r["iterations"] > 0 for r in sweep.values())
+    # a looser tolerance never needs more interior-point iterations on the same problems
+    its = [r["iterations"] for r in sweep.values()]
+    assert its[0] >= its[1] >= its[2], its

@@ -17,12 +17,12 @@ from common.projection import (
     kkt_residuals,
     project_affine,
 )
+from common.projection_clarabel import solve_ball_projection
 from common.projection_newton import active_set_newton
 from common.solver import (
     SolverError,
     SolverStatus,
     map_status,
-    solve_ball_projection,
     solve_conic,
 )
 

@@ -41,3 +41,15 @@ def test_no_clock_outside_the_block():
     P, q, A, b = _qp(0.5)
     solve_conic(P, q, A, b, n_zero=0, n_nonneg=2)
     assert (clock.calls, clock.iterations, clock.clarabel_s) == (0, 0, 0.0)
+
+
+def test_a_recording_clock_keeps_each_problem_and_solving_it_again_gives_the_same_answer():
+    with solver_clock(record=True) as rec, solver_clock() as plain:
+        first = solve_conic(*_qp(0.3), n_zero=0, n_nonneg=2)
+        second = solve_conic(*_qp(-1.0), n_zero=0, n_nonneg=2)
+    assert plain.problems is None and rec.problems is not None and len(rec.problems) == 2
+    for problem, sol in zip(rec.problems, (first, second), strict=True):
+        again = problem.solve()
+        np.testing.assert_array_equal(again.x, sol.x)  # same problem, same solver: same bits
+        assert again.iterations == sol.iterations
+    np.testing.assert_allclose(second.x, [0.0], atol=1e-7)

@@ -1,5 +1,5 @@
 """Clarabel on the merged problem (one unknown per class of interchangeable variables,
-:func:`common.solver.symmetry_classes`) against the plain formulation: hand-worked
+:func:`common.projection_clarabel.symmetry_classes`) against the plain formulation: hand-worked
 cases and the decoder's own quantised components."""
 
 from __future__ import annotations
@@ -12,7 +12,8 @@ from reference_decoder import make_case
 import common.decoder as decoder_module
 from common.decoder import CLARABEL_SETTINGS, decode
 from common.projection import BallProjection, Multipliers, kkt_residuals
-from common.solver import SolverStatus, solve_ball_projection, symmetry_classes
+from common.projection_clarabel import solve_ball_projection, symmetry_classes
+from common.solver import SolverStatus
 
 OK = (SolverStatus.OPTIMAL, SolverStatus.ALMOST_OPTIMAL)
 
@@ -112,7 +113,8 @@ def test_direct_csc_is_scipys_canonical_form_and_triu_is_kept_when_needed():
     """The adapter's CSC builder gives exactly what scipy's COO conversion gives (same
     indptr, sorted indices, data), and the upper-triangle shortcut only passes matrices
     that are already upper triangular."""
-    from common.solver import _csc, _upper_csc
+    from common.projection_clarabel import _csc
+    from common.solver import _upper_csc
 
     rng = np.random.default_rng(7)
     flat = rng.choice(40 * 30, size=300, replace=False)

@@ -1,0 +1,215 @@
+"""The decoder's projection problem through Clarabel (the adapter :mod:`common.solver`).
+
+:func:`solve_ball_projection` / :func:`solve_ball_projection_lazily` solve a
+:class:`common.projection.BallProjection` (one component of Eq. (decod_paper) over the
+sets of Eq. (constraints_abstraction)) with :func:`common.solver.solve_conic`, one unknown
+per class of interchangeable variables (:func:`symmetry_classes`). The problem, its
+certificate and the other methods live in :mod:`common.projection` and
+:mod:`common.projection_newton`. Units: map values in [0, 1], radii in value units.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from common.projection import BallProjection, Multipliers
+from common.solver import ConicSolution, SolverStatus, solve_conic
+
+
+def _csc(
+    rows: np.ndarray, cols: np.ndarray, data: np.ndarray, shape: tuple[int, int]
+) -> sp.csc_matrix:
+    """CSC from distinct ``(row, col)`` entries, rows sorted within each column (the form
+    scipy's COO conversion gives), without the COO detour."""
+    order = np.lexsort((rows, cols))
+    indptr = np.zeros(shape[1] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(cols, minlength=shape[1]), out=indptr[1:])
+    return sp.csc_matrix((data[order], rows[order], indptr), shape=shape)
+
+
+def symmetry_classes(p: BallProjection) -> tuple[np.ndarray, np.ndarray]:
+    """Classes of interchangeable variables of Eq. (decod_paper)'s projection: the same
+    column of ``G``, the same cones (with multiplicity), the same ``lo``, ``hi`` and ``c``.
+    Returns each variable's class and each class's size.
+
+    Swapping two variables of a class maps the problem onto itself (the cone norms are
+    symmetric in their entries), and the solution is unique (the objective is strictly
+    convex), so they are equal at the optimum: solving for one value per class is exact.
+    """
+    n = p.n
+    Gc = sp.csc_matrix(p.G)
+    Gc.sort_indices()
+    ind, dat, ptr = Gc.indices, Gc.data, Gc.indptr
+    live = np.flatnonzero(p.var >= 0)
+    o = np.lexsort((p.cone[live], p.var[live]))
+    ev, ec = p.var[live][o], p.cone[live][o]
+    cptr = np.searchsorted(ev, np.arange(n + 1))
+    box = np.stack([p.lo, p.hi, p.c], axis=1)
+    seen: dict[tuple, int] = {}
+    cls = np.empty(n, dtype=np.int64)
+    for j in range(n):
+        key = (ind[ptr[j] : ptr[j + 1]].tobytes(), dat[ptr[j] : ptr[j + 1]].tobytes(),
+               ec[cptr[j] : cptr[j + 1]].tobytes(), box[j].tobytes())
+        cls[j] = seen.setdefault(key, len(seen))
+    return cls, np.bincount(cls, minlength=len(seen))
+
+
+def solve_ball_projection(
+    p: BallProjection,
+    settings: dict[str, object] | None = None,
+    *,
+    merge: bool = True,
+) -> tuple[ConicSolution, Multipliers]:
+    """The BallProjection through Clarabel (cones as ``||raw_g - m_g 1|| <= r_g``, with a
+    free centre ``m_g`` per centred cone; the objective as ``1/2 x^T x - c^T x``): one
+    component of Eq. (decod_paper) over the sets of Eq. (constraints_abstraction). Units:
+    map values in [0, 1], radii in value units.
+
+    ``merge`` (default): one unknown ``z_k`` per :func:`symmetry_classes` class of ``w_k``
+    variables, so the objective becomes ``1/2 sum_k w_k z_k^2 - w_k c_k z_k``, a row's
+    coefficient the sum over the class, and a class's ``w`` entries in a cone one entry
+    ``sqrt(w) (z_k - m_g)`` (the same norm); the problem is the same, only smaller.
+    Returns the solution (``x`` cut to the n variables) and its multipliers in the
+    convention of :func:`common.projection.kkt_residuals`.
+    """
+    n, C = p.n, p.radius.size
+    cls, w = symmetry_classes(p) if merge else (np.arange(n), np.ones(n, dtype=np.int64))
+    K = int(w.size)
+    rep = np.zeros(K, dtype=np.int64)
+    rep[cls[::-1]] = np.arange(n)[::-1]  # the first variable of each class
+    centred = np.isnan(p.centre)
+    nq = int(centred.sum())
+    mcol = K + np.cumsum(centred) - 1
+    # G's columns summed per class, in G's stored order (as a sparse product would):
+    # the merged rows' entries (g_row, g_col, g_val)
+    Gr = p.G.tocsr()
+    entry_row = np.repeat(np.arange(Gr.shape[0]), np.diff(Gr.indptr))
+    keys, at = np.unique(entry_row * K + cls[Gr.indices], return_inverse=True)
+    sums = np.bincount(at.ravel(), weights=Gr.data, minlength=keys.size)
+    nz = sums != 0
+    g_row, g_col, g_val = keys[nz] // K, keys[nz] % K, sums[nz]
+    eq = p.l == p.u
+    ine = np.flatnonzero(~eq)
+    n_eq = int(eq.sum())
+    pos = np.empty(p.l.size, dtype=np.int64)
+    pos[eq] = np.arange(n_eq)
+    pos[ine] = n_eq + np.arange(ine.size)
+    low = ~eq[g_row]
+    # box rows the rows and cones do not already imply (margin 1e-6), per class
+    lo, hi = p.lo[rep], p.hi[rep]
+    need_hi = np.ones(K, dtype=bool)
+    need_lo = np.ones(K, dtype=bool)
+    if p.implied_hi is not None:
+        need_hi = np.bincount(cls, weights=p.implied_hi > p.hi - 1e-6, minlength=K) > 0
+    if p.implied_lo is not None:
+        need_lo = np.bincount(cls, weights=p.implied_lo < p.lo + 1e-6, minlength=K) > 0
+    need_hi, need_lo = np.flatnonzero(need_hi), np.flatnonzero(need_lo)
+    base = n_eq + 2 * ine.size
+    nb = need_hi.size + need_lo.size
+    rows = [
+        pos[g_row],
+        ine.size + pos[g_row[low]],
+        base + np.arange(need_hi.size),
+        base + need_hi.size + np.arange(need_lo.size),
+    ]
+    cols = [g_col, g_col[low], need_hi, need_lo]
+    data = [g_val, -g_val[low], np.ones(need_hi.size), -np.ones(need_lo.size)]
+    b_lin = np.concatenate([p.u[eq], p.u[ine], -p.l[ine], hi[need_hi], -lo[need_lo]])
+    # cone entries: a class's entries in one cone become one entry of weight sqrt(count);
+    # constants stay one entry each
+    free_e = p.var >= 0
+    unit = np.where(free_e, cls[np.maximum(p.var, 0)], -1 - np.arange(p.cone.size))
+    keys, entry = np.unique(np.stack([p.cone, unit], axis=1), axis=0, return_inverse=True)
+    entry = entry.ravel()
+    count = np.bincount(entry, minlength=keys.shape[0]).astype(float)
+    cone, evar = keys[:, 0], keys[:, 1]
+    free = evar >= 0
+    val = np.zeros(keys.shape[0])
+    val[entry[~free_e]] = p.val[~free_e]
+    wt = np.sqrt(count)
+    # second-order cones (t, y): t = r_g, y_e = wt_e (raw_e - centre_g); entries by cone
+    cnt = np.bincount(cone, minlength=C)
+    start = b_lin.size + np.cumsum(cnt + 1) - (cnt + 1)
+    erow = start[cone] + 1 + np.arange(cone.size) - (np.cumsum(cnt) - cnt)[cone]
+    cc = centred[cone]
+    b_soc = np.zeros(int(C + cnt.sum()))
+    b_soc[start - b_lin.size] = p.radius
+    b_soc[erow - b_lin.size] = wt * (np.where(free, 0.0, val)
+                                     - np.where(cc, 0.0, p.centre[cone]))
+    rows += [erow[free], erow[cc]]
+    cols += [evar[free], mcol[cone[cc]]]
+    data += [-wt[free], wt[cc]]
+    b = np.concatenate([b_lin, b_soc])
+    A = _csc(np.concatenate(rows), np.concatenate(cols), np.concatenate(data), (b.size, K + nq))
+    P = sp.csc_matrix((w.astype(float), np.arange(K), np.r_[np.arange(K + 1), np.full(nq, K)]),
+                      shape=(K + nq, K + nq))  # diag(w, 0): no entries for the centres
+    sol = solve_conic(
+        P,
+        np.r_[-w * p.c[rep], np.zeros(nq)],
+        A,
+        b,
+        n_zero=n_eq,
+        n_nonneg=2 * ine.size + nb,
+        soc_sizes=(cnt + 1).tolist(),
+        settings=settings,
+    )
+    z = sol.z
+    y = np.empty(p.l.size)
+    y[eq] = z[:n_eq]
+    y[ine] = z[n_eq : n_eq + ine.size] - z[n_eq + ine.size : base]
+    lam = -z[erow][entry] / wt[entry]  # a class's share, per original entry
+    ybk = np.zeros(K)
+    ybk[need_hi] += z[base : base + need_hi.size]
+    ybk[need_lo] -= z[base + need_hi.size : base + nb]
+    mult = Multipliers(y, ybk[cls] / w[cls], lam)
+    x = sol.x[:K][cls] if sol.x.size else np.full(n, np.nan)
+    return ConicSolution(x, sol.status, sol.iterations, sol.solve_time, z), mult
+
+
+def solve_ball_projection_lazily(
+    p: BallProjection,
+    keep: np.ndarray,
+    *,
+    tol: float = 1e-9,
+    max_rounds: int = 8,
+    settings: dict[str, object] | None = None,
+) -> tuple[ConicSolution, Multipliers]:
+    """Clarabel with cone generation: solve with the cones ``keep`` only, add the cones the
+    answer violates by more than ``tol`` (value units), repeat; Eq. (decod_paper) as in
+    :func:`solve_ball_projection`. The answer of the last round meets every
+    cone, so it solves the whole problem (the dropped cones get zero multipliers).
+
+    Interchangeable variables are merged (:func:`solve_ball_projection`) when some row is
+    a slab (quantised data). With equalities only there is no strictly feasible point,
+    and merging moved Clarabel's answer by up to 2e-6 (measured), so those are solved
+    as they are."""
+    keep = np.asarray(keep, dtype=bool).copy()
+    merge = bool(np.any(p.l < p.u))
+    for _ in range(max_rounds):
+        ek = keep[p.cone]
+        sub = BallProjection(
+            p.c,
+            p.lo,
+            p.hi,
+            p.G,
+            p.l,
+            p.u,
+            (np.cumsum(keep) - 1)[p.cone[ek]],
+            p.var[ek],
+            p.val[ek],
+            p.centre[keep],
+            p.radius[keep],
+            p.implied_lo,
+            p.implied_hi,
+        )
+        sol, m = solve_ball_projection(sub, settings, merge=merge)
+        lam = np.zeros(p.cone.size)
+        lam[ek] = m.lam
+        v = p.cone_vectors(np.nan_to_num(sol.x, nan=0.5))
+        nv = np.sqrt(np.bincount(p.cone, weights=v * v, minlength=p.radius.size))
+        more = ~keep & (nv > p.radius + tol)
+        if not more.any() or sol.status not in (SolverStatus.OPTIMAL, SolverStatus.ALMOST_OPTIMAL):
+            break
+        keep |= more
+    return sol, Multipliers(m.y, m.yb, lam)
