@@ -170,8 +170,9 @@ def _merge_directions(raw: list[dict], scenario: Scenario, sims: int) -> list[di
             parts = sorted(by_key[(v.label, i)], key=lambda r: r["direction"])
             row = dict(parts[0])
             row["direction"] = "+".join(p["direction"] for p in parts if p["direction"])
-            for k in ("cost", "steps", "path_length", "bits", "bits_per_sensor"):
-                row[k] = float(np.mean([p[k] for p in parts]))
+            if len(parts) > 1:  # a mean of counts is a float; one run keeps its integers
+                for k in ("cost", "steps", "path_length", "bits", "bits_per_sensor"):
+                    row[k] = float(np.mean([p[k] for p in parts]))
             row["reached_goal"] = all(p["reached_goal"] for p in parts)
             rows.append(row)
     return rows

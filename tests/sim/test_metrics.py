@@ -88,3 +88,31 @@ def test_a_one_episode_table_says_it_has_no_interval() -> None:
     one = markdown_table({"sims": 1, "methods": {"A": row}})
     assert "0.50 (one episode: no interval)" in one and "±" not in one
     assert "0.50 ± 0.00" in markdown_table({"sims": 2, "methods": {"A": row}})
+
+
+def test_one_direction_rows_keep_their_counts_as_integers_two_directions_average() -> None:
+    """episodes.csv: steps, path length and bits of one run stay integers; AS and FI rows
+    are the mean of the clockwise and counter-clockwise runs (floats, possibly x.5)."""
+    from sim.experiments import SCENARIOS, _merge_directions
+
+    s2 = SCENARIOS["scenario2"]
+
+    def run(label: str, direction: str, steps: int, bits: int) -> dict:
+        return {"method": label, "direction": direction, "sim": 0, "reached_goal": True,
+                "cost": 1.0 + steps, "steps": steps, "path_length": steps + 1, "bits": bits,
+                "bits_per_sensor": float(bits), "starts": "20,13"}
+
+    raw = []
+    for v in s2.variants:
+        if v.directions == ("",):
+            raw.append(run(v.label, "", 305, 3112))
+        else:
+            raw += [run(v.label, "cw", 300, 1000), run(v.label, "ccw", 301, 1001)]
+    rows = {r["method"]: r for r in _merge_directions(raw, s2, 1)}
+    one = rows["Task-Driven Exploration"]
+    assert (one["steps"], one["path_length"], one["bits"]) == (305, 306, 3112)
+    assert all(type(one[k]) is int for k in ("steps", "path_length", "bits"))
+    two = rows["Predefined path AS"]
+    assert two["direction"] == "ccw+cw"
+    assert (two["steps"], two["path_length"], two["bits"], two["cost"]) == (300.5, 301.5,
+                                                                            1000.5, 301.5)
