@@ -248,8 +248,8 @@ def merge_sensor_reports(summary: dict[str, Any], workdir: Path, ids: list[int],
             rep = None
         if rep is not None:
             entry.update(outcome=rep["outcome"], rounds=len(rep["rounds"]),
-                         rejected_plans=rep["rejected_plans"],
-                         stale_plans=rep["stale_plans"], wire=rep["wire"],
+                         rejected_plans=rep["rejected_plans"], stale_plans=rep["stale_plans"],
+                         diagnosis=rep["diagnosis"], wire=rep["wire"],
                          body_bits_total=rep["body_bits_total"],
                          payload_bytes_total=rep["payload_bytes_total"],
                          compute_ms=[1e3 * r["compute_s"] for r in rep["rounds"]],

@@ -143,6 +143,9 @@ def test_tde_launch_prints_the_tde_sim_summary_with_budgets_and_leaves_nothing(t
         assert link["sensor_side"]["dropped"] == 0
         assert link["sensor_side"]["delivered_bits"] == link["received_bits"]
         assert s["sensors"][sid]["exit_status"] == 0
+        # a clean run: no plan rejected or stale, nothing to diagnose
+        assert (s["sensors"][sid]["rejected_plans"], s["sensors"][sid]["stale_plans"],
+                s["sensors"][sid]["diagnosis"]) == (0, 0, [])
     assert (out / "snapshot_t5.png").stat().st_size > 1000 and (out / "decoded.png").exists()
     assert json.loads((out / "summary.json").read_text())["sensors"]["1"]["outcome"] == "done"
     progress = (tmp_path / "launch.log").read_text()
