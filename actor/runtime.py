@@ -126,8 +126,9 @@ class ActorRuntime:
             time.sleep(0.01)
         self.missing_at_start = sorted(want - self.alive_ids())
         if self.missing_at_start and not self.stop.is_set():
-            log.warning("actor: starting without Sensors %s (not alive after %.1f s)",
-                        self.missing_at_start, self.mission.join_timeout_s)
+            log.warning("actor: starting without Sensors %s (not alive after %.1f s; a "
+                        "Sensor that cannot reach this Actor over tls/ says why in its own "
+                        "log)", self.missing_at_start, self.mission.join_timeout_s)
 
     def _track(self, t: int, before: set[int], now: set[int]) -> None:
         for sid in sorted(now - before):
