@@ -105,6 +105,10 @@ def probe_tls(endpoint: str, tls: Mapping[str, Any], *,
             link = ctx.wrap_socket(sock, server_hostname=host)
         except ssl.SSLCertVerificationError as e:
             return TlsProbe(endpoint, False, _verify_reason(e, host, tls))
+        except (ssl.SSLEOFError, ssl.SSLZeroReturnError) as e:  # closed mid-handshake
+            return TlsProbe(endpoint, False,
+                            f"the peer broke off the TLS handshake ({e}): it may not speak "
+                            f"TLS on this port (a tcp/ listener?)")
         except ssl.SSLError as e:
             return TlsProbe(endpoint, False, _refusal(e, tls, during_handshake=True))
         except (OSError, EOFError) as e:  # reset, closed or silent mid-handshake

@@ -110,3 +110,26 @@ def test_a_sensor_process_with_the_wrong_ca_says_why_no_actor_came(
     report = json.loads(stats.read_text())
     assert report["outcome"] == "actor_lost"
     assert len(report["diagnosis"]) == 1 and report["diagnosis"][0].startswith(line)
+
+
+def test_a_port_that_closes_on_the_client_hello_is_not_a_tls_port(pki: Path) -> None:
+    """A listener that reads the ClientHello and hangs up (what a non-TLS service may do)."""
+    import socket
+    import threading
+
+    server = socket.create_server((LOOPBACK, 0))
+    port = server.getsockname()[1]
+
+    def hang_up() -> None:
+        conn, _ = server.accept()
+        conn.recv(1024)
+        conn.close()
+
+    th = threading.Thread(target=hang_up, daemon=True)
+    th.start()
+    try:
+        r = probe_tls(f"tls/{LOOPBACK}:{port}", settings(pki), timeout_s=5.0)
+    finally:
+        th.join(5)
+        server.close()
+    assert not r.ok and "may not speak TLS on this port" in r.reason, r.reason
