@@ -15,7 +15,8 @@
    plan with :meth:`SensorNode.handle` (sense, encode, publish, move);
 4. stop on the Actor's done plan, on ``stop`` (SIGINT/SIGTERM in the CLI), when
    the Actor's token ``l/a`` has been gone for ``actor_lost_s``, or when no Actor
-   appeared within ``join_timeout_s``; flush
+   appeared within ``join_timeout_s`` (after :func:`diagnose_after_s` without one, the
+   optional ``diagnose()`` says why: ``tde sensor`` probes its tls/ endpoints); flush
    what is still held or queued before returning (no lost last message).
 
 Each round's compute time is the wall time from taking the plan out of the
