@@ -38,11 +38,12 @@ import time
 
 from common.argtypes import nonneg_int, pos_int
 from common.decoder import CLARABEL_SETTINGS
+from common.grid import Cell, GridMap
 from common.maps import default_map
 from common.params import Params
 from common.solver import solver_clock
 from sim.episode import run_episode
-from sim.experiments import SCENARIOS, episode_starts
+from sim.experiments import SCENARIOS, Variant, episode_starts
 from sim.methods import method
 
 
@@ -67,7 +68,8 @@ TOLERANCES: tuple[tuple[str, dict[str, object] | None], ...] = (
 )
 
 
-def tolerance_sweep(grid, params, variant, starts) -> dict[str, dict[str, float]]:
+def tolerance_sweep(grid: GridMap, params: Params, variant: Variant,
+                    starts: list[Cell]) -> dict[str, dict[str, float]]:
     """Time inside Clarabel for the problems of one episode, solved again at each of
     :data:`TOLERANCES` in turn (the same problems, one after the other)."""
     with solver_clock(record=True) as rec:

@@ -25,6 +25,7 @@ import json
 import logging
 import os
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -163,11 +164,14 @@ def write_actor_outputs(
 
 
 # ------------------------------------------------------------------ tde sensor
-def tls_diagnosis(config: Any) -> list[str]:
-    """One line per ``tls/`` connect endpoint of ``config`` whose TLS handshake fails."""
+def tls_diagnosis(config: Any) -> Iterator[str]:
+    """One line per ``tls/`` connect endpoint of ``config`` whose TLS handshake fails,
+    each as soon as that endpoint's probe ends."""
     from common.zenoh_tls_probe import diagnose_connect
 
-    return [f"{p.endpoint}: {p.reason}" for p in diagnose_connect(config) if not p.ok]
+    for probe in diagnose_connect(config):
+        if not probe.ok:
+            yield f"{probe.endpoint}: {probe.reason}"
 
 
 def run_sensor_cmd(args: argparse.Namespace) -> int:

@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import socket
 import ssl
-from collections.abc import Mapping
+import time
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,8 +26,9 @@ from common.zenoh_config import get, ip_endpoint_parts
 
 #: How long a probe waits for the peer to answer, seconds (connect, handshake, alert).
 PROBE_TIMEOUT_S = 3.0
-#: After the handshake, how long to wait for the peer's verdict on our certificate (TLS 1.3
-#: sends it after the client's handshake is complete), seconds.
+#: After the handshake, how long at least to wait for the peer's verdict on our certificate
+#: (TLS 1.3 sends it one round trip after the client's handshake is complete), seconds; on a
+#: slow link, three times the time the handshake took.
 ALERT_WAIT_S = 0.5
 
 _TLS_KEYS = ("root_ca_certificate", "enable_mtls", "connect_certificate",
@@ -100,7 +102,10 @@ def probe_tls(endpoint: str, tls: Mapping[str, Any], *,
     except OSError as e:
         return TlsProbe(endpoint, False, f"cannot reach {host}:{port} over TCP: "
                         f"{e.strerror or e} (is the peer up, and listening there?)")
+    except ValueError as e:  # e.g. a host label over 63 characters (IDNA)
+        return TlsProbe(endpoint, False, f"host {host!r} cannot be looked up: {e}")
     with sock:
+        began = time.monotonic()
         try:
             link = ctx.wrap_socket(sock, server_hostname=host)
         except ssl.SSLCertVerificationError as e:
@@ -115,8 +120,10 @@ def probe_tls(endpoint: str, tls: Mapping[str, Any], *,
             return TlsProbe(endpoint, False,
                             f"the peer broke off the TLS handshake ({e or type(e).__name__}): "
                             f"it may not speak TLS on this port (a tcp/ listener?)")
+        except ValueError as e:  # a server_hostname ssl cannot encode
+            return TlsProbe(endpoint, False, f"host {host!r} cannot be checked: {e}")
         with link:
-            link.settimeout(ALERT_WAIT_S)
+            link.settimeout(min(timeout_s, max(ALERT_WAIT_S, 3 * (time.monotonic() - began))))
             try:
                 data = link.recv(1)
             except TimeoutError:
@@ -156,11 +163,13 @@ def _closed(tls: Mapping[str, Any], how: str) -> str:
             f"client certificate (enable_mtls)")
 
 
-def diagnose_connect(config: Any, *, timeout_s: float = PROBE_TIMEOUT_S) -> list[TlsProbe]:
-    """Probe every ``tls/`` endpoint in the config's ``connect/endpoints``."""
+def diagnose_connect(config: Any, *, timeout_s: float = PROBE_TIMEOUT_S) -> Iterator[TlsProbe]:
+    """Probe every ``tls/`` endpoint in the config's ``connect/endpoints`` (every mode's
+    list, when it is one per mode), once each, yielding each result as it is known."""
     value = get(config, "connect/endpoints")
     lists = value.values() if isinstance(value, dict) else [value or []]
     endpoints = [e for eps in lists if isinstance(eps, list) for e in eps
                  if isinstance(e, str) and e.startswith("tls/")]
     tls = tls_settings(config)
-    return [probe_tls(e, tls, timeout_s=timeout_s) for e in dict.fromkeys(endpoints)]
+    for e in dict.fromkeys(endpoints):
+        yield probe_tls(e, tls, timeout_s=timeout_s)

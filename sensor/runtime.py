@@ -31,7 +31,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -249,7 +249,7 @@ def run_sensor(
     stop: threading.Event | None = None,
     poll_s: float = 0.05,
     on_ready: Any = None,
-    diagnose: Callable[[], list[str]] | None = None,
+    diagnose: Callable[[], Iterable[str]] | None = None,
 ) -> SensorReport:
     """Serve the mission as Sensor ``sensor_id`` on ``bus`` with ``body`` until it ends.
 
@@ -257,7 +257,8 @@ def run_sensor(
     before returning. ``on_ready()`` is called once the presence token is out.
     ``diagnose()`` (``tde sensor``: a TLS probe of the connect endpoints) is called once,
     in a background thread, when no Actor has appeared for :func:`diagnose_after_s`;
-    each line it returns is logged as a warning and kept in ``report.diagnosis``.
+    each line it yields is logged as a warning and kept in ``report.diagnosis``, unless
+    the Actor has appeared by then (the report of a mission that ran has none).
     """
     stop = stop or threading.Event()
     if logic is None:
@@ -309,20 +310,30 @@ def diagnose_after_s(mission: Mission) -> float:
     return min(DIAGNOSE_AFTER_S, 0.5 * mission.join_timeout_s)
 
 
-def _diagnosis(sid: int, diagnose: Callable[[], list[str]], report: SensorReport) -> None:
+def _diagnosis(sid: int, diagnose: Callable[[], Iterable[str]], report: SensorReport,
+               actor_here: Callable[[], bool]) -> None:
+    """Log and keep each line of ``diagnose()`` as it comes, unless the Actor has appeared
+    meanwhile (then the lines describe a wait that is over: dropped)."""
     try:
-        lines = diagnose()
+        for line in diagnose():
+            if actor_here():
+                break
+            log.warning("sensor %d: no Actor yet; %s", sid, line)
+            report.diagnosis.append(line)
     except Exception as e:  # a diagnosis must never stop the Sensor
         log.warning("sensor %d: link diagnosis failed: %s", sid, e)
-        return
-    for line in lines:
-        log.warning("sensor %d: no Actor yet; %s", sid, line)
-    report.diagnosis = list(lines)
+
+
+def _join(thread: threading.Thread, stop: threading.Event, timeout: float) -> None:
+    """Wait up to ``timeout`` s for ``thread``, or until ``stop`` is set."""
+    deadline = time.monotonic() + timeout
+    while thread.is_alive() and not stop.is_set() and time.monotonic() < deadline:
+        thread.join(timeout=0.05)
 
 
 def _serve(mission: Mission, bus: Bus, node: SensorNode, metered: _MeteredBus,
            throttled: ThrottledBus | None, report: SensorReport, stop: threading.Event,
-           poll_s: float, diagnose: Callable[[], list[str]] | None = None) -> str:
+           poll_s: float, diagnose: Callable[[], Iterable[str]] | None = None) -> str:
     sid = node.logic.sensor_id
     actor_seen = False
     began = lost_since = time.monotonic()  # not seen yet counts as lost since start
@@ -336,16 +347,17 @@ def _serve(mission: Mission, bus: Bus, node: SensorNode, metered: _MeteredBus,
             lost_since = lost_since or time.monotonic()
             if (diagnose is not None and not actor_seen
                     and time.monotonic() - began > diagnose_after_s(mission)):
-                probe = threading.Thread(target=_diagnosis, args=(sid, diagnose, report),
-                                         name=f"sensor{sid}-diagnosis", daemon=True)
+                probe = threading.Thread(
+                    target=_diagnosis, name=f"sensor{sid}-diagnosis", daemon=True,
+                    args=(sid, diagnose, report, lambda: bus.alive(ACTOR_PRESENCE_KEY)))
                 probe.start()
                 diagnose = None
             limit = mission.actor_lost_s if actor_seen else mission.join_timeout_s
             if time.monotonic() - lost_since > limit:
                 log.warning("sensor %d: %s for %.1f s; stopping", sid,
                             "the Actor has been gone" if actor_seen else "no Actor", limit)
-                if probe is not None:  # its finding belongs in the report
-                    probe.join(timeout=DIAGNOSIS_WAIT_S)
+                if probe is not None:  # its findings belong in the report
+                    _join(probe, stop, DIAGNOSIS_WAIT_S)
                 return "actor_lost"
             continue
         actor_seen, lost_since = True, None

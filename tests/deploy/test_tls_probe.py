@@ -79,7 +79,7 @@ def test_diagnose_probes_each_tls_connect_endpoint_once(pki: Path, actor: int) -
            f"tcp/{LOOPBACK}:{actor}"]
     conf = make_config(path=SECURITY / "sensor.json5",
                        extra={**tls_files(pki, "sensor-1"), "connect/endpoints": eps})
-    got = diagnose_connect(conf)
+    got = list(diagnose_connect(conf))
     assert [(p.endpoint, p.ok) for p in got] == [(eps[0], True), (eps[1], False)]
 
 
@@ -133,3 +133,8 @@ def test_a_port_that_closes_on_the_client_hello_is_not_a_tls_port(pki: Path) -> 
         th.join(5)
         server.close()
     assert not r.ok and "may not speak TLS on this port" in r.reason, r.reason
+
+
+def test_a_host_name_the_resolver_refuses_is_a_reason_not_an_exception(pki: Path) -> None:
+    r = probe_tls("tls/" + "a" * 64 + ".example:7447", settings(pki))  # a label over 63
+    assert not r.ok and "cannot be looked up" in r.reason, r.reason

@@ -229,6 +229,32 @@ def test_a_sensor_without_an_actor_diagnoses_once_and_keeps_the_finding(caplog) 
     assert "link diagnosis failed: probe bug" in caplog.text
 
 
+def test_a_diagnosis_that_ends_after_the_actor_came_is_dropped() -> None:
+    """Sensors started before the Actor: the probe began while no Actor was there, but its
+    line arrives once the Actor's token is up; it describes a wait that is over."""
+    m = Mission(join_timeout_s=0.4, actor_lost_s=0.3).override(sensors=1)
+    p = m.run_params()
+    world = World(m.grid, actor_view=p.actor_view, sensor_view=p.sensor_view)
+    logic, start = sensor_logic(m, 1)
+    hub = InMemoryHub()
+    fake_actor = hub.bus("actor")
+
+    def late():
+        fake_actor.declare_token("l/a")  # the Actor comes up while the probe runs
+        time.sleep(0.3)
+        yield "tls/10.0.0.1:7447: cannot reach 10.0.0.1:7447 over TCP: refused"
+
+    # the Actor vanishes later, so that the Sensor ends (actor_lost)
+    gone = threading.Timer(1.0, fake_actor.close)
+    gone.start()
+    try:
+        report = run_sensor(m, 1, hub.bus("s1"), SimulatedBody(world, start), logic=logic,
+                            diagnose=late)
+    finally:
+        gone.cancel()
+    assert report.outcome == "actor_lost" and report.diagnosis == []
+
+
 def test_a_flood_of_bad_payloads_does_not_flood_the_log() -> None:
     import logging
 

@@ -247,7 +247,6 @@ def test_vehicle_geometry_too_large_for_the_earth_frame_is_named_before_any_star
     import subprocess
     import sys
 
-
     p = write(tmp_path, "[mission]\nsensors = 1\n[vehicles]\ncell_size_m = 2000\n")
     m = load_mission(p)
     m.check()
