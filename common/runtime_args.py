@@ -106,14 +106,8 @@ def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
     Returns the bus, its framing-bytes function, the endpoints it listens on and the
     ``zenoh.Config`` it was opened with."""
     from common.zenoh_bus import ZenohBus, ZenohBusError, framing_bytes
-    from common.zenoh_config import (
-        ZenohSettings,
-        apply,
-        check_endpoint,
-        ephemeral_port,
-        get,
-        make_config,
-    )
+    from common.zenoh_config import ZenohSettings, apply, get, make_config
+    from common.zenoh_endpoints import check_endpoint, ephemeral_port
 
     net = mission.network
     if not args.zenoh_config:  # the mission's endpoints, named as the file names them

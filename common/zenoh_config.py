@@ -22,11 +22,8 @@ the sequence-number resolution sets the per-batch SN varint, 4 bytes for
 
 from __future__ import annotations
 
-import contextlib
 import json
 import re
-import secrets
-import socket
 import ssl
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
@@ -35,7 +32,7 @@ from typing import Any
 
 import zenoh
 
-from common.params import ConfigError
+from common.zenoh_endpoints import ZenohConfigError, check_endpoint, check_node_id, unique_id
 
 MODES = ("peer", "client", "router")
 SN_RESOLUTIONS = ("8bit", "16bit", "32bit", "64bit")
@@ -50,10 +47,6 @@ HOUSE_DEFAULTS: dict[str, Any] = {
     "scouting/delay": 100,
     "connect/retry": {"period_init_ms": 100, "period_max_ms": 200},
 }
-
-
-class ZenohConfigError(ConfigError):
-    """A Zenoh configuration (file, key or value) is invalid; the message says which."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -316,76 +309,6 @@ def _apply_house_defaults(config: zenoh.Config, origin: str) -> None:
     if get(config, "id") is None:
         unset["id"] = unique_id()
     apply(config, unset, origin=origin)
-
-
-def unique_id() -> str:
-    """A fresh random Zenoh id: 16 bytes as 32 lowercase hex digits, no leading zero."""
-    while True:
-        zid = secrets.token_hex(16)
-        if zid[0] != "0":
-            return zid
-
-
-_IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")  # endpoints of the form PROTO/HOST:PORT
-_IP_ENDPOINT = re.compile(
-    rf"({'|'.join(_IP_PROTOCOLS)})/(\[[0-9A-Fa-f:.]+\]|[^/:?#\[\]]+):(\d+)([?#].*)?"
-)
-
-
-def check_endpoint(endpoint: str, what: str = "endpoint") -> str:
-    """``endpoint`` if an IP endpoint (tcp/, udp/, tls/, quic/, ws/) has HOST:PORT, port 0-65535.
-
-    Zenoh accepts ``tcp/127.0.0.1`` or port 99999 in ``connect`` and retries it forever
-    without a word; other protocols are left to zenoh.
-    """
-    proto = endpoint.split("/", 1)[0]
-    if proto in _IP_PROTOCOLS:
-        m = _IP_ENDPOINT.fullmatch(endpoint)
-        if m is None or int(m.group(3)) > 65535:
-            raise ZenohConfigError(
-                f"{what}: {endpoint!r} is not {proto}/HOST:PORT (port 0-65535), "
-                f"e.g. {proto}/192.168.1.10:7447"
-            )
-    return endpoint
-
-
-def ip_endpoint_parts(endpoint: str) -> tuple[str, str, int] | None:
-    """``(protocol, host, port)`` of an IP endpoint ``PROTO/HOST:PORT[?...][#...]`` (the
-    brackets of an IPv6 host removed), or None when it is not one."""
-    m = _IP_ENDPOINT.fullmatch(endpoint)
-    if m is None:
-        return None
-    return m.group(1), m.group(2).strip("[]"), int(m.group(3))
-
-
-def ephemeral_port(endpoint: str) -> bool:
-    """True if ``endpoint`` is an IP endpoint with port 0 (the OS picks the port on bind)."""
-    m = _IP_ENDPOINT.fullmatch(endpoint)
-    return m is not None and int(m.group(3)) == 0
-
-
-def check_node_id(zid: str) -> str:
-    """``zid`` if it is a valid Zenoh id (1 to 32 hex digits, no leading zero)."""
-    if not re.fullmatch(r"[1-9a-f][0-9a-f]{0,31}", zid):
-        raise ZenohConfigError(
-            f"node_id: {zid!r} is not a Zenoh id (1-32 lowercase hex digits, no leading 0)"
-        )
-    return zid
-
-
-def free_tcp_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that was free on ``host`` a moment ago (bind port 0, read it, release it).
-
-    Another process may take it before you bind it; retry on ``Address already in use``.
-    """
-    with contextlib.closing(socket.socket(socket.AF_INET, socket.SOCK_STREAM)) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
-
-
-def tcp_endpoint(port: int, host: str = "127.0.0.1") -> str:
-    """The zenoh endpoint string ``tcp/HOST:PORT``."""
-    return f"tcp/{host}:{port}"
 
 
 def _clean(err: BaseException, *, locate: bool = False) -> str:

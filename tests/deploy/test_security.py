@@ -20,7 +20,8 @@ import pytest
 from bus_conformance import collect, wait_for
 
 from common.zenoh_bus import ZenohBus, ZenohBusError
-from common.zenoh_config import free_tcp_port, get, load_file, make_config
+from common.zenoh_config import get, load_file, make_config
+from common.zenoh_endpoints import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 SECURITY = ROOT / "deploy" / "security"

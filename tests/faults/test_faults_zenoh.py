@@ -59,7 +59,7 @@ def actor_proc(procs, tmp_path: Path, args: list[str], port: int, *extra: str,
 
 
 def free_port() -> int:
-    from common.zenoh_config import free_tcp_port
+    from common.zenoh_endpoints import free_tcp_port
 
     return free_tcp_port()
 

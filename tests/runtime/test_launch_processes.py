@@ -228,7 +228,7 @@ def test_actor_and_sensors_as_clients_behind_a_router_equal_run_episode(tmp_path
     the Actor and two Sensors in client mode connected only to it. The mission is the
     in-process episode: same path, cost, steps and bits."""
     from common.mission import load_mission
-    from common.zenoh_config import free_tcp_port
+    from common.zenoh_endpoints import free_tcp_port
 
     args = mission_file(tmp_path, "[mission]\nsensors = 2\nseed = 4\nround_deadline_s = 30\n"
                                   "[params]\nT = 6\n")

@@ -18,7 +18,8 @@ from common.bus import Bus
 from common.link_model import LinkBudget, ThrottledBus, TokenBucketLink
 from common.tcp_relay import TcpRelay
 from common.zenoh_bus import ZenohBus, ZenohBusError, framing_bytes
-from common.zenoh_config import ZenohSettings, free_tcp_port, make_config, tcp_endpoint
+from common.zenoh_config import ZenohSettings, make_config
+from common.zenoh_endpoints import free_tcp_port, tcp_endpoint
 
 zenoh_sessions = pytest.mark.zenoh
 

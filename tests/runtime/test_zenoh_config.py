@@ -9,16 +9,8 @@ from pathlib import Path
 import pytest
 
 from common.errors import TdeError
-from common.zenoh_config import (
-    ZenohConfigError,
-    ZenohSettings,
-    check_endpoint,
-    free_tcp_port,
-    get,
-    json5_depth,
-    make_config,
-    tcp_endpoint,
-)
+from common.zenoh_config import ZenohConfigError, ZenohSettings, get, json5_depth, make_config
+from common.zenoh_endpoints import check_endpoint, free_tcp_port, tcp_endpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -25,12 +25,8 @@ from runtime.test_zenoh_bus import open_bus
 
 from common.tcp_relay import TcpRelay
 from common.zenoh_bus import ZenohBus, ZenohBusError, run_router
-from common.zenoh_config import (
-    ZenohSettings,
-    free_tcp_port,
-    make_config,
-    tcp_endpoint,
-)
+from common.zenoh_config import ZenohSettings, make_config
+from common.zenoh_endpoints import free_tcp_port, tcp_endpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 zenoh_sessions = pytest.mark.zenoh
