@@ -179,16 +179,20 @@ def make_config(
     return config
 
 
+def endpoints_of(config: zenoh.Config, key: str) -> list[str]:
+    """The endpoint strings under ``key`` (``listen/endpoints`` or ``connect/endpoints``):
+    one list, or one list per mode (every mode's, in order)."""
+    value = get(config, key)
+    lists = value.values() if isinstance(value, dict) else [value or []]
+    return [e for eps in lists if isinstance(eps, list) for e in eps if isinstance(e, str)]
+
+
 def _check_endpoints(config: zenoh.Config, origin: str) -> None:
     """The file's listen and connect endpoints pass :func:`check_endpoint` too (a list, or
     per-mode lists): zenoh would retry a malformed ``connect`` one in silence."""
     for key in ("listen/endpoints", "connect/endpoints"):
-        value = get(config, key)
-        lists = value.values() if isinstance(value, dict) else [value or []]
-        for endpoints in lists:
-            for endpoint in endpoints if isinstance(endpoints, list) else []:
-                if isinstance(endpoint, str):
-                    check_endpoint(endpoint, f"{origin}: {key}")
+        for endpoint in endpoints_of(config, key):
+            check_endpoint(endpoint, f"{origin}: {key}")
 
 
 _TLS_FILES = ("root_ca_certificate", "connect_certificate", "connect_private_key",

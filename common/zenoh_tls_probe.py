@@ -22,7 +22,7 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from common.zenoh_config import get
+from common.zenoh_config import endpoints_of, get
 from common.zenoh_endpoints import ip_endpoint_parts
 
 #: How long a probe waits for the peer to answer, seconds (connect, handshake, alert).
@@ -167,10 +167,7 @@ def _closed(tls: Mapping[str, Any], how: str) -> str:
 def diagnose_connect(config: Any, *, timeout_s: float = PROBE_TIMEOUT_S) -> Iterator[TlsProbe]:
     """Probe every ``tls/`` endpoint in the config's ``connect/endpoints`` (every mode's
     list, when it is one per mode), once each, yielding each result as it is known."""
-    value = get(config, "connect/endpoints")
-    lists = value.values() if isinstance(value, dict) else [value or []]
-    endpoints = [e for eps in lists if isinstance(eps, list) for e in eps
-                 if isinstance(e, str) and e.startswith("tls/")]
     tls = tls_settings(config)
-    for e in dict.fromkeys(endpoints):
-        yield probe_tls(e, tls, timeout_s=timeout_s)
+    for e in dict.fromkeys(endpoints_of(config, "connect/endpoints")):
+        if e.startswith("tls/"):
+            yield probe_tls(e, tls, timeout_s=timeout_s)
