@@ -106,7 +106,7 @@ def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
     Returns the bus, its framing-bytes function, the endpoints it listens on and the
     ``zenoh.Config`` it was opened with."""
     from common.zenoh_bus import ZenohBus, ZenohBusError, framing_bytes
-    from common.zenoh_config import ZenohSettings, apply, get, make_config
+    from common.zenoh_config import ZenohSettings, apply, endpoints_of, get, make_config
     from common.zenoh_endpoints import check_endpoint, ephemeral_port
 
     net = mission.network
@@ -131,7 +131,7 @@ def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
     )
     config = make_config(settings, path=args.zenoh_config)
     sn = get(config, "transport/link/tx/sequence_number_resolution") or "32bit"
-    endpoints = list(get(config, "listen/endpoints") or [])
+    endpoints = endpoints_of(config, "listen/endpoints", get(config, "mode"))
     ephemeral = any(ephemeral_port(e) for e in endpoints)
     if ephemeral:  # the only way zenoh-python tells the port it bound
         apply(config, {"adminspace/enabled": True}, origin="listen port 0")

@@ -179,11 +179,14 @@ def make_config(
     return config
 
 
-def endpoints_of(config: zenoh.Config, key: str) -> list[str]:
+def endpoints_of(config: zenoh.Config, key: str, mode: str | None = None) -> list[str]:
     """The endpoint strings under ``key`` (``listen/endpoints`` or ``connect/endpoints``):
-    one list, or one list per mode (every mode's, in order)."""
+    one list, or one list per mode (every mode's, in order, or only ``mode``'s)."""
     value = get(config, key)
-    lists = value.values() if isinstance(value, dict) else [value or []]
+    if isinstance(value, dict):
+        lists = list(value.values()) if mode is None else [value.get(mode) or []]
+    else:
+        lists = [value or []]
     return [e for eps in lists if isinstance(eps, list) for e in eps if isinstance(e, str)]
 
 

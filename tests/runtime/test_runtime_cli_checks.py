@@ -58,12 +58,21 @@ def test_a_malformed_vehicle_endpoint_is_a_typed_error(endpoint) -> None:
     assert isinstance(e.value, TdeError)
 
 
-def test_an_actor_on_port_0_prints_the_port_it_bound(tmp_path) -> None:
-    """``READY actor`` (and the log) name the bound port, which a Sensor can then dial."""
+@pytest.mark.parametrize("where", ["flag", "per-mode json5"])
+def test_an_actor_on_port_0_prints_the_port_it_bound(tmp_path, where) -> None:
+    """``READY actor`` (and the log) name the bound port, which a Sensor can then dial;
+    also when the json5 file gives its listen endpoints per mode."""
     import socket
 
+    if where == "flag":
+        listen = ["--listen", "tcp/127.0.0.1:0"]
+    else:
+        conf = tmp_path / "actor.json5"
+        conf.write_text('{mode: "peer", listen: {endpoints: {peer: ["tcp/127.0.0.1:0"], '
+                        'router: ["tcp/127.0.0.1:1"]}}}')
+        listen = ["--zenoh-config", str(conf)]
     p = subprocess.Popen(
-        [sys.executable, "-m", "common.cli", "actor", "--listen", "tcp/127.0.0.1:0",
+        [sys.executable, "-m", "common.cli", "actor", *listen,
          "--ready-lines", "--out", str(tmp_path / "out")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
