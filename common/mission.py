@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from common.grid import Cell, GridMap, window_fits
 from common.mission_fields import MissionError, _only, _Reader, _table, _toml_value
@@ -41,6 +41,9 @@ from common.mission_tables import (
 )
 from common.params import ConfigError, Params
 from common.tomlfile import read_toml
+
+if TYPE_CHECKING:
+    from sim.vehicle.geo import GeoFrame
 
 METHODS = ("uninformed", "tde", "greedy", "tde-single", "as", "fi")
 SINGLE_SENSOR_METHODS = ("tde-single", "as", "fi")
@@ -158,16 +161,23 @@ class Mission:
                     f"{grid.height}x{grid.width} map for a {p.sensor_view}x{p.sensor_view} view"
                 )
 
+    def vehicle_geo(self, home: Cell) -> GeoFrame:
+        """The :class:`sim.vehicle.geo.GeoFrame` of a vehicle whose home is ``home``: this
+        map, the [vehicles] cell size (GeoError if the map cannot be placed on the Earth)."""
+        from sim.vehicle.geo import GeoFrame
+
+        return GeoFrame(map_shape=self.grid.shape, home_cell=home,
+                        cell_size_m=self.vehicles.cell_size_m)
+
     def check_vehicles(self) -> None:
         """Check the [vehicles] geometry against the map: every Sensor's vehicle, whose home
         is its start cell, must be able to place the map on the Earth
-        (:class:`sim.vehicle.geo.GeoFrame`: at most ``MAX_MAP_EXTENT_M`` across)."""
-        from sim.vehicle.geo import GeoError, GeoFrame
+        (:meth:`vehicle_geo`: at most ``MAX_MAP_EXTENT_M`` across)."""
+        from sim.vehicle.geo import GeoError
 
         for sid, cell in self.sensor_starts().items():
             try:
-                GeoFrame(map_shape=self.grid.shape, home_cell=cell,
-                         cell_size_m=self.vehicles.cell_size_m)
+                self.vehicle_geo(cell)
             except GeoError as e:
                 raise MissionError(f"{self.source}: [vehicles] field 'cell_size_m' "
                                    f"(Sensor {sid}'s vehicle): {e}") from None

@@ -185,10 +185,9 @@ def fly_vehicle(endpoint: str, mission: Mission, sensor_id: int, world: World,
     :func:`land_vehicle`) and the body; raises a TdeError if the vehicle cannot fly.
     """
     from sensor.vehicle_link import VehicleLink
-    from sim.vehicle.geo import GeoFrame
 
     v = mission.vehicles
-    geo = GeoFrame(map_shape=mission.grid.shape, home_cell=start, cell_size_m=v.cell_size_m)
+    geo = mission.vehicle_geo(start)
     link = VehicleLink(endpoint, sysid=sensor_id, geo=geo, lockstep=v.lockstep,
                        lockstep_step_s=v.lockstep_step_s, signing_key=signing_key)
     link.connect()
