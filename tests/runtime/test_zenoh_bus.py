@@ -186,11 +186,15 @@ def test_wire_overhead_of_a_sensor_payload_meets_the_16_byte_target() -> None:
 
 @zenoh_sessions
 def test_shorter_sequence_numbers_save_two_bytes() -> None:
-    overhead32, _ = measure_framing("s/1", 160)
-    overhead16, est16 = measure_framing("s/1", 160, ZenohSettings(sn_resolution="16bit"))
+    # keep-alives only ever add bytes, and a loaded machine that stalls a round trip past
+    # the keep-alive period adds one (up to ~1 B per message, measured): the least of
+    # three measurements of each is the framing itself
+    overhead32 = min(measure_framing("s/1", 160)[0] for _ in range(3))
+    runs16 = [measure_framing("s/1", 160, ZenohSettings(sn_resolution="16bit"))
+              for _ in range(3)]
+    overhead16, est16 = min(r[0] for r in runs16), runs16[0][1]
     assert est16 == framing_bytes("s/1", 160, sn_resolution="16bit") == 14
-    # 2 B less per message; a keep-alive landing in one of the two windows can add up
-    # to ~0.6 B per message on a loaded machine (they are paced by time, not traffic)
+    # 2 B less per message
     assert overhead32 - overhead16 == pytest.approx(2.0, abs=0.75)
 
 
