@@ -24,6 +24,14 @@ Modes (``docs/design.md``, "Planning under compression uncertainty"):
     data that do not decide a cell may warn (a mean above the prior keeps its price) but
     may not lure (a mean below it is raised to what unknown ground costs). Cells nothing
     informs, decided cells and the Actor's own observations keep the paper's prices.
+``warn``
+    Sensor data may warn but never lure: a cell Sensor data cover and the Actor has not
+    seen is priced at least at the prior 0.5, decided or not. A window proved free costs
+    what unknown ground costs, so a street the drones mapped is no cheaper than the
+    unknown one beside it (on a binary map, 0.025 against 0.525 a cell: the paper's
+    pricing follows a mapped street 21 times as long); a mean above the prior keeps its
+    price (and above ``eps`` is a wall). The Actor's own observations keep the paper's
+    prices. It gives up what a mapped cost below the prior says on a terrain map.
 ``lower``
     The optimistic bound: the values are ``lower`` (the least each cell can be).
 ``calibrated``
@@ -58,8 +66,8 @@ def plan_values(mode: str, xhat: np.ndarray, lower: np.ndarray, upper: np.ndarra
                 eps: float, sensed: np.ndarray | None = None,
                 seen: np.ndarray | None = None) -> np.ndarray:
     """The ``(H, W)`` values whose Eq. (cell_cost) the planner minimises (see module).
-    The calibrated modes need ``sensed`` (bool: Sensor data cover the cell, the Actor has
-    not seen it) and ``seen`` (bool: the Actor observed it exactly)."""
+    The calibrated modes and ``warn`` need ``sensed`` (bool: Sensor data cover the cell,
+    the Actor has not seen it) and ``seen`` (bool: the Actor observed it exactly)."""
     if mode == "decode":
         return xhat
     if mode == "lower":
@@ -71,6 +79,10 @@ def plan_values(mode: str, xhat: np.ndarray, lower: np.ndarray, upper: np.ndarra
         return np.where(undecided, np.minimum(xhat, eps), xhat)
     if mode == "floor":
         return np.where(undecided, np.maximum(xhat, PRIOR_MEAN), xhat)
+    if mode == "warn":
+        if sensed is None:
+            raise ValueError(f"plan_on {mode!r} needs the sensed cells")
+        return np.where(sensed, np.maximum(xhat, PRIOR_MEAN), xhat)
     if mode in ("calibrated", "interval-calibrated", "clip-calibrated"):
         if sensed is None or seen is None:
             raise ValueError(f"plan_on {mode!r} needs the sensed and seen cells")

@@ -85,7 +85,7 @@ def test_the_papers_planner_is_lured_into_the_window_and_pays_for_it():
 
 @pytest.mark.parametrize(
     "mode", ["floor", "interval", "interval-calibrated", "clip-calibrated", "calibrated",
-             "lower"])
+             "lower", "warn"])
 def test_uncertainty_aware_modes_go_straight(mode):
     cost, traj, first = _walk(mode, informed=True)
     assert first == tuple((1, col) for col in range(W))
@@ -135,7 +135,7 @@ def _corridor_walk(mode: str, informed: bool) -> list:
     return actor.trajectory
 
 
-@pytest.mark.parametrize("mode", ["decode", "calibrated", "floor"])
+@pytest.mark.parametrize("mode", ["decode", "calibrated", "floor", "warn"])
 def test_a_coarse_wall_hides_the_corridor_from_xhat_planners(mode):
     assert len(_corridor_walk(mode, informed=False)) == 25  # straight, Uninformed
     traj = _corridor_walk(mode, informed=True)
@@ -146,3 +146,57 @@ def test_a_coarse_wall_hides_the_corridor_from_xhat_planners(mode):
 @pytest.mark.parametrize("mode", ["interval", "interval-calibrated", "clip-calibrated", "lower"])
 def test_interval_modes_find_the_corridor(mode):
     assert _corridor_walk(mode, informed=True) == [(4, c) for c in range(HW)]
+
+
+# -- a mapped street that is a detour ---------------------------------------------------
+# 11 x 21, free but a wall along row 2 (columns 1-19); the Actor from (0, 0) to (0, 20),
+# 21 cells along row 0. The Sensors sent three windows at full resolution (every cell
+# exact, proved free): rows 4-10, columns 0-6, 7-13 and 14-20. Eq. (cell_cost) prices
+# them 0.025 a cell against 0.525 for unknown ground, so a planner that prices proved-free
+# data at xhat (the paper's, ``floor``, ``interval``) goes down column 0 (the Actor sees
+# rows 0-2 there), along row 4 and up column 20: 0.075 + 0.525 + 21 x 0.025 + 4 x 0.525 =
+# 3.225 against 3 x 0.025 + 18 x 0.525 = 9.525 straight. It walks along row 3 (seen free
+# from row 3 itself) to column 17. There the walls of row 2 are in view, and going on
+# means 4 unknown cells round column 20 ((3, 20), (2, 20), (1, 20), (0, 20)) while the
+# seen row 1 needs 2: 2 x 0.5 = 1 is the price of 40 seen cells, so it walks back along
+# row 3 and up to row 1 (34 cells) and along row 1: 61 cells, not 21. ``warn`` prices
+# the mapped cells as unknown ground, and goes straight.
+DH, DW = 11, 21
+
+
+def _detour_walk(mode: str, informed: bool) -> list:
+    x = np.zeros((DH, DW))
+    x[2, 1:DW - 1] = 1.0
+    p = Params(start=(0, 0), goal=(0, DW - 1), plan_on=mode, max_actor_steps=200)
+    world = World(GridMap(x, source="detour"), actor_view=p.actor_view,
+                  sensor_view=p.sensor_view)
+    actor = ActorLogic(params=p, codebook=default_codebook(), fmt=PayloadFormat.from_params(p),
+                       map_shape=(DH, DW), selection=None)
+    if informed:
+        for c0 in (0, 7, 14):
+            cells = np.array([r * DW + c for r in range(4, 11) for c in range(c0, c0 + 7)])
+            actor.decoder.add(Abstraction(theta=1, cells=cells, group=np.arange(49),
+                                          mean=np.zeros(49), variance=np.zeros(49)))
+            actor.covered[cells] = True
+    actor.observe(*world.actor_observation(p.start))
+    for t in range(p.max_actor_steps):
+        if actor.at_goal:
+            break
+        actor.plan(t, [])
+        actor.observe(*world.actor_observation(actor.advance()))
+    assert actor.at_goal
+    return actor.trajectory
+
+
+@pytest.mark.parametrize("mode", ["decode", "floor", "interval"])
+def test_a_mapped_detour_lures_planners_that_price_it_at_xhat(mode):
+    assert _detour_walk(mode, informed=False) == [(0, c) for c in range(DW)]
+    traj = _detour_walk(mode, informed=True)
+    assert traj[:4] == [(r, 0) for r in range(4)]  # down column 0, towards the data
+    turn = traj.index((3, 17))
+    assert traj[turn + 1] == (3, 16)  # and back
+    assert len(traj) == 61
+
+
+def test_warn_is_not_lured_by_the_mapped_detour():
+    assert _detour_walk("warn", informed=True) == [(0, c) for c in range(DW)]
