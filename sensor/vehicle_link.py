@@ -26,17 +26,13 @@ from __future__ import annotations
 import collections
 import logging
 import math
-import os
 import threading
 import time
 from collections.abc import Callable
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"  # must precede the pymavlink import
-
-from pymavlink import mavutil
-
 from common.grid import Cell
+from common.mavlink import mavutil, ml
 from sensor import vehicle_telemetry as vt
 from sensor.vehicle_results import (
     CommandRejectedError,
@@ -55,7 +51,6 @@ from sim.vehicle.config import VehicleError, check_endpoint
 from sim.vehicle.geo import GeoFrame
 from sim.vehicle.kinematics import CopterMode
 
-ml: Any = mavutil.mavlink
 log = logging.getLogger("tde.sensor.vehicle")
 
 

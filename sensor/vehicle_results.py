@@ -4,19 +4,12 @@ from __future__ import annotations
 
 import enum
 import math
-import os
 from dataclasses import dataclass
-from typing import Any
-
-os.environ["MAVLINK20"] = "1"  # must precede the pymavlink import
-
-from pymavlink import mavutil
 
 from common.errors import TdeError
 from common.grid import Cell
+from common.mavlink import ml
 from sim.vehicle.commands import MAV_CMD_TDE_STEP
-
-ml: Any = mavutil.mavlink
 
 
 class VehicleLinkError(TdeError, RuntimeError):

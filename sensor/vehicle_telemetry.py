@@ -12,18 +12,12 @@ time a message arrived. Units: NED metres, m/s, vehicle milliseconds (``time_boo
 from __future__ import annotations
 
 import math
-import os
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"  # must precede the pymavlink import
-
-from pymavlink import mavutil
-
 from common.grid import Cell
+from common.mavlink import ml
 from sensor.vehicle_results import VehicleTelemetry
 from sim.vehicle.geo import GeoFrame
-
-ml: Any = mavutil.mavlink
 
 #: Speed (m/s) below which the vehicle counts as at rest.
 AT_REST_MPS = 0.1

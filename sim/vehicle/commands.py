@@ -26,16 +26,11 @@ is the acknowledged way to send a target.
 from __future__ import annotations
 
 import math
-import os
-
-os.environ["MAVLINK20"] = "1"  # must precede the pymavlink import
-
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from pymavlink import mavutil
-
+from common.mavlink import ml
 from sim.vehicle import kinematics as kin
 from sim.vehicle.config import MAX_STEP_S
 from sim.vehicle.missions import MissionProtocol
@@ -43,8 +38,6 @@ from sim.vehicle.telemetry import AUTOPILOT_VERSION, HOME_POSITION, vehicle_para
 
 if TYPE_CHECKING:
     from sim.vehicle.mavlink_vehicle import Vehicle
-
-ml: Any = mavutil.mavlink
 
 #: Lockstep time advance: COMMAND_LONG param1 = simulated seconds (rounded to whole steps).
 MAV_CMD_TDE_STEP = 31010  # MAV_CMD_USER_1

@@ -3,15 +3,10 @@ as bound (:func:`bound_endpoint`), and freeing a ``tcpin`` slot whose client hun
 
 from __future__ import annotations
 
-import os
-
-os.environ["MAVLINK20"] = "1"  # must precede the pymavlink import
-
 import socket
 from typing import Any
 
-from pymavlink import mavutil
-
+from common.mavlink import mavutil
 from sim.vehicle.config import VehicleError, check_endpoint
 
 

@@ -32,10 +32,6 @@ its HEARTBEAT and says so in a STATUSTEXT.
 
 from __future__ import annotations
 
-import os
-
-os.environ["MAVLINK20"] = "1"  # must precede the pymavlink import
-
 import contextlib
 import logging
 import math
@@ -47,8 +43,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from pymavlink import mavutil
-
+from common.mavlink import mavutil, ml
 from sim.vehicle import kinematics as kin
 from sim.vehicle.clocks import Clock as Clock  # re-exported
 from sim.vehicle.clocks import ManualClock as ManualClock  # re-exported
@@ -64,7 +59,6 @@ from sim.vehicle.links import open_link as open_link  # re-exported
 from sim.vehicle.links import reap_closed_tcp
 from sim.vehicle.telemetry import Telemetry, statustext_chunks
 
-ml: Any = mavutil.mavlink
 log = logging.getLogger("tde.vehicle")
 
 #: MAVLink's ``time_boot_ms`` fields are uint32: they wrap every 2^32 ms (49.7 days), as

@@ -19,19 +19,13 @@ Replies go back on the endpoint the request came in on, addressed to its sender.
 
 from __future__ import annotations
 
-import os
-
-os.environ["MAVLINK20"] = "1"  # must precede the pymavlink import
-
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from pymavlink import mavutil
+from common.mavlink import ml
 
 if TYPE_CHECKING:
     from sim.vehicle.mavlink_vehicle import Vehicle
-
-ml: Any = mavutil.mavlink
 
 UNSUPPORTED_TEXT = ("Missions are not supported: fly GUIDED targets "
                     "(DO_REPOSITION, SET_POSITION_TARGET_LOCAL_NED)")

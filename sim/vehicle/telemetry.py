@@ -10,21 +10,14 @@ them per message.
 
 from __future__ import annotations
 
-import os
-
-os.environ["MAVLINK20"] = "1"  # must precede the pymavlink import
-
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from pymavlink import mavutil
-
+from common.mavlink import ml
 from sim.vehicle.kinematics import CopterMode
 
 if TYPE_CHECKING:
     from sim.vehicle.mavlink_vehicle import Vehicle
-
-ml: Any = mavutil.mavlink
 
 HEARTBEAT = ml.MAVLINK_MSG_ID_HEARTBEAT
 SYS_STATUS = ml.MAVLINK_MSG_ID_SYS_STATUS

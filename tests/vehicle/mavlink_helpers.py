@@ -7,19 +7,14 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
 import time
 from collections.abc import Callable
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"
-
-from pymavlink import mavutil
-
+from common.mavlink import mavutil, ml
 from sim.vehicle.kinematics import CopterMode
 from sim.vehicle.mavlink_vehicle import VehicleConfig
 
-ml: Any = mavutil.mavlink
 SYSID = 7
 R = ml  # MAV_RESULT_* names
 KEY = hashlib.sha256(b"tde test key").digest()

@@ -261,7 +261,7 @@ def test_a_silent_udp_client_is_dropped_after_10_s(launch) -> None:
 def test_a_udpin_port_that_is_taken_is_refused(capsys) -> None:
     """pymavlink binds udpin with SO_REUSEADDR: a second vehicle on the same fixed port
     used to start and silently take the first one's traffic."""
-    from pymavlink import mavutil
+    from common.mavlink import mavutil
 
     first = Vehicle(config(), ["udpin:127.0.0.1:0"], ManualClock())
     try:

@@ -13,11 +13,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"
-
 import pytest
-from pymavlink import mavutil
 
+from common.mavlink import mavutil
 from sensor.vehicle_link import VehicleLink
 from sim.vehicle.geo import GeoFrame
 from sim.vehicle.process import free_udp_port, start_vehicle

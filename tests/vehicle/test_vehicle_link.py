@@ -286,9 +286,8 @@ def test_start_vehicle_reports_a_bad_start() -> None:
 def test_acks_meant_for_another_ground_station_are_not_taken() -> None:
     """A watching ground station's command acks reach every udpin client; the link must
     only take the acks addressed to itself (or broadcast)."""
-    from pymavlink import mavutil
+    from common.mavlink import ml
 
-    ml = mavutil.mavlink
     vehicle_side = ml.MAVLink(None, srcSystem=SYSID, srcComponent=1)
     link = VehicleLink("udpout:127.0.0.1:9", sysid=SYSID, geo=GEO)  # never connected
     for target, queued in [((254, 190), 0), ((255, 191), 0), ((255, 190), 1), ((0, 0), 2)]:
