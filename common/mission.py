@@ -43,7 +43,7 @@ from common.params import ConfigError, Params
 from common.tomlfile import read_toml
 
 if TYPE_CHECKING:
-    from sim.vehicle.geo import GeoFrame
+    from common.mavlink.geo import GeoFrame
 
 METHODS = ("uninformed", "tde", "greedy", "tde-single", "as", "fi")
 SINGLE_SENSOR_METHODS = ("tde-single", "as", "fi")
@@ -161,9 +161,9 @@ class Mission:
                 )
 
     def vehicle_geo(self, home: Cell) -> GeoFrame:
-        """The :class:`sim.vehicle.geo.GeoFrame` of a vehicle whose home is ``home``: this
+        """The :class:`common.mavlink.geo.GeoFrame` of a vehicle whose home is ``home``: this
         map, the [vehicles] cell size (GeoError if the map cannot be placed on the Earth)."""
-        from sim.vehicle.geo import GeoFrame
+        from common.mavlink.geo import GeoFrame
 
         return GeoFrame(map_shape=self.grid.shape, home_cell=home,
                         cell_size_m=self.vehicles.cell_size_m)
@@ -172,7 +172,7 @@ class Mission:
         """Check the [vehicles] geometry against the map: every Sensor's vehicle, whose home
         is its start cell, must be able to place the map on the Earth
         (:meth:`vehicle_geo`: at most ``MAX_MAP_EXTENT_M`` across)."""
-        from sim.vehicle.geo import GeoError
+        from common.mavlink.geo import GeoError
 
         for sid, cell in self.sensor_starts().items():
             try:

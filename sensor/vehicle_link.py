@@ -3,7 +3,7 @@
 ``VehicleLink`` waits for the vehicle's heartbeat, sets GUIDED, arms, takes off, and
 each round sends the round's target cell (any cell: ``sensor_speed`` s cells away is one
 setpoint) as ``MAV_CMD_DO_REPOSITION`` (COMMAND_INT, frame GLOBAL_RELATIVE_ALT_INT, the
-cell centre's latitude/longitude from :class:`~sim.vehicle.geo.GeoFrame`), then waits
+cell centre's latitude/longitude from :class:`~common.mavlink.geo.GeoFrame`), then waits
 for arrival with a timeout. Where the vehicle *is* always comes from its telemetry
 (LOCAL_POSITION_NED, else GLOBAL_POSITION_INT), never from the command; reading it (and
 the arrival test) are the pure functions of :mod:`sensor.vehicle_telemetry`.
@@ -33,6 +33,7 @@ from typing import Any
 
 from common.grid import Cell
 from common.mavlink import mavutil, ml
+from common.mavlink.geo import GeoFrame
 from sensor import vehicle_telemetry as vt
 from sensor.vehicle_results import (
     CommandRejectedError,
@@ -48,7 +49,6 @@ from sensor.vehicle_results import (
 )
 from sim.vehicle.commands import MAV_CMD_TDE_STEP
 from sim.vehicle.config import VehicleError, check_endpoint
-from sim.vehicle.geo import GeoFrame
 from sim.vehicle.kinematics import CopterMode
 
 log = logging.getLogger("tde.sensor.vehicle")

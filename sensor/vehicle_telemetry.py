@@ -2,7 +2,7 @@
 
 :func:`absorb_telemetry` folds one LOCAL_POSITION_NED, GLOBAL_POSITION_INT or HEARTBEAT
 into the latest telemetry; :func:`latest_ned` is where the vehicle is (LOCAL_POSITION_NED,
-else GLOBAL_POSITION_INT through the :class:`~sim.vehicle.geo.GeoFrame`), and
+else GLOBAL_POSITION_INT through the :class:`~common.mavlink.geo.GeoFrame`), and
 :func:`settled` whether it has arrived; :class:`StatusTextAssembler` puts chunked
 STATUSTEXTs back together. No I/O and no clock: the caller passes the wall
 time a message arrived. Units: NED metres, m/s, vehicle milliseconds (``time_boot_ms``).
@@ -16,8 +16,8 @@ from typing import Any
 
 from common.grid import Cell
 from common.mavlink import ml
+from common.mavlink.geo import GeoFrame
 from sensor.vehicle_results import VehicleTelemetry
-from sim.vehicle.geo import GeoFrame
 
 #: Speed (m/s) below which the vehicle counts as at rest.
 AT_REST_MPS = 0.1

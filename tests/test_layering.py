@@ -1,8 +1,9 @@
-"""The numeric core imports no transport (STYLE.md, rule 1).
+"""The numeric core imports no transport.
 
-Every module of the core packages is imported in a fresh interpreter, and the
-test fails if zenoh or pymavlink ended up in ``sys.modules``. Transport
-adapters are recognised by name (bus/zenoh/runtime/node/cli/vehicle ...).
+Every module of the core packages and their sub-packages (``common.mavlink.geo`` ...) is
+imported in a fresh interpreter, and the test fails if zenoh or pymavlink ended up in
+``sys.modules``. Transport adapters are recognised by the last part of their name
+(zenoh/mavlink/runtime/cli/vehicle ...).
 """
 
 from __future__ import annotations
@@ -18,16 +19,20 @@ ADAPTER_WORDS = ("zenoh", "mavlink", "transport", "runtime", "cli", "vehicle", "
 def core_modules() -> list[str]:
     mods = []
     for pkg in ("common", "actor", "sensor"):
-        for f in sorted((ROOT / pkg).glob("*.py")):
-            if any(w in f.stem for w in ADAPTER_WORDS):
+        for f in sorted((ROOT / pkg).rglob("*.py")):
+            parts = f.relative_to(ROOT).with_suffix("").parts
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            if any(w in parts[-1] for w in ADAPTER_WORDS):
                 continue
-            mods.append(f"{pkg}.{f.stem}" if f.stem != "__init__" else pkg)
+            mods.append(".".join(parts))
     return mods
 
 
 def test_core_imports_no_transport() -> None:
     mods = core_modules()
     assert "common.grid" in mods and "common.params" in mods
+    assert "common.mavlink.geo" in mods
     code = (
         "import importlib, sys\n"
         f"for m in {mods!r}: importlib.import_module(m)\n"

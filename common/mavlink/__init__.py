@@ -1,9 +1,9 @@
 """The MAVLink 2 pieces shared by the simulated vehicle (:mod:`sim.vehicle`) and the Sensor's
-client (:mod:`sensor.vehicle_link`).
+client (:mod:`sensor.vehicle_link`): the grid <-> latitude/longitude frame (:mod:`.geo`).
 
 ``from common.mavlink import ml, mavutil`` is how tde imports pymavlink: MAVLINK20 is set
 here, before the import, so every connection speaks MAVLink 2. pymavlink is only imported
-when ``ml`` or ``mavutil`` is first asked for, so importing the package costs nothing.
+when ``ml`` or ``mavutil`` is first asked for, so :mod:`.geo` stays transport-free.
 """
 
 from __future__ import annotations

@@ -143,8 +143,8 @@ def build_config(sysid: int, s: dict[str, Any]) -> Any:
     """A :class:`VehicleConfig` from merged settings; a UserError naming the flag (the
     ``[vehicle]`` key is the flag's name with ``_``) when a value is out of range. The
     speed-up, which is the clock's, is checked here too."""
+    from common.mavlink.geo import GeoFrame
     from sim.vehicle.config import check_speedup
-    from sim.vehicle.geo import GeoFrame
     from sim.vehicle.kinematics import KinematicLimits
     from sim.vehicle.mavlink_vehicle import VehicleConfig, signing_key_from_text
 

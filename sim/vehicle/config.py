@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from common.errors import TdeError
+from common.mavlink.geo import GeoFrame
 from sim.vehicle import kinematics as kin
-from sim.vehicle.geo import GeoFrame
 
 ENDPOINT_SCHEMES = ("udpin", "udpout", "tcpin", "tcp")
 #: The schemes that connect to a peer (the others listen).
@@ -28,7 +28,7 @@ MAX_PHYSICS_DT_S = 1.0
 #: Slowest message rate, Hz of simulated time (one message every ~17 simulated minutes).
 MIN_RATE_HZ = 1e-3
 #: Highest altitude fence above home, metres (with the home altitude bound of
-#: :mod:`sim.vehicle.geo`, altitudes stay far inside MAVLink's int32 millimetres).
+#: :mod:`common.mavlink.geo`, altitudes stay far inside MAVLink's int32 millimetres).
 MAX_ALT_M = 10_000.0
 #: Largest single lockstep advance (TDE_STEP param1), simulated seconds.
 MAX_STEP_S = 3600.0

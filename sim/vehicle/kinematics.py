@@ -1,6 +1,6 @@
 """Simple multicopter kinematics and flight modes, in metres and seconds (pure).
 
-Point-mass model in local NED (see :mod:`sim.vehicle.geo`): every physics step
+Point-mass model in local NED (see :mod:`common.mavlink.geo`): every physics step
 of ``dt`` seconds the vehicle picks, for the horizontal and the vertical distance
 ``d`` to its target separately, the largest speed from which it can still stop
 exactly on the target, ``min(v_max, sqrt((a dt / 2)^2 + 2 a d) - a dt / 2, d / dt)``

@@ -10,8 +10,8 @@ import time
 import pytest
 
 from common.errors import TdeError
+from common.mavlink.geo import GeoFrame
 from sensor.vehicle_link import VehicleLink, VehicleLinkError
-from sim.vehicle.geo import GeoFrame
 
 
 def tde(*args: str) -> subprocess.CompletedProcess:

@@ -12,8 +12,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from common.errors import TdeError
+from common.mavlink import geo as geo_module
+from common.mavlink.geo import EARTH_RADIUS_M, GeoError, GeoFrame
 from sim.vehicle import kinematics as kin
-from sim.vehicle.geo import EARTH_RADIUS_M, GeoError, GeoFrame
 
 DT = 0.02
 LIM = kin.KinematicLimits()  # 5 m/s, climb 2.5, descent 1.5, 2.5 m/s^2
@@ -311,11 +312,10 @@ def test_bad_geo_frames_are_typed_errors(kwargs, field) -> None:
 
 
 def test_pure_modules_import_no_transport() -> None:
-    root = Path(kin.__file__).parent
-    for name in ("kinematics.py", "geo.py"):
-        tree = ast.parse((root / name).read_text())
+    for path in (Path(kin.__file__), Path(geo_module.__file__)):
+        tree = ast.parse(path.read_text())
         imported = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
                     for a in n.names}
         imported |= {n.module.split(".")[0] for n in ast.walk(tree)
                      if isinstance(n, ast.ImportFrom) and n.module}
-        assert not imported & {"pymavlink", "zenoh", "socket", "time", "random"}, name
+        assert not imported & {"pymavlink", "zenoh", "socket", "time", "random"}, path.name

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from vehicle.mavlink_helpers import KEY, NAN, SYSID, Client, R, config, ml
 
-from sim.vehicle.geo import GeoFrame
+from common.mavlink.geo import GeoFrame
 from sim.vehicle.kinematics import CopterMode
 from sim.vehicle.mavlink_vehicle import (
     MAV_CMD_TDE_STEP,

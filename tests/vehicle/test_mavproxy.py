@@ -16,8 +16,8 @@ from typing import Any
 import pytest
 
 from common.mavlink import mavutil
+from common.mavlink.geo import GeoFrame
 from sensor.vehicle_link import VehicleLink
-from sim.vehicle.geo import GeoFrame
 from sim.vehicle.process import free_udp_port, start_vehicle
 
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"

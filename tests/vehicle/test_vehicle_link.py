@@ -12,6 +12,7 @@ from typing import Any
 
 import pytest
 
+from common.mavlink.geo import GeoFrame
 from sensor.vehicle_link import (
     CommandRejectedError,
     CommandTimeoutError,
@@ -22,7 +23,6 @@ from sensor.vehicle_link import (
     VehicleLink,
     VehicleLinkError,
 )
-from sim.vehicle.geo import GeoFrame
 from sim.vehicle.kinematics import CopterMode, KinematicLimits
 from sim.vehicle.mavlink_vehicle import Vehicle, VehicleConfig, WallClock
 from sim.vehicle.process import VehicleProcessError, client_endpoint, start_vehicle
