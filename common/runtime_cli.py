@@ -48,7 +48,7 @@ def _vehicle_key(args: argparse.Namespace) -> bytes | None:
     """The ``--vehicle-signing-key-file`` key (a TdeError naming the file if unusable)."""
     if args.vehicle_signing_key_file is None:
         return None
-    from sim.vehicle.config import read_signing_key_file, signing_key_from_text
+    from common.mavlink.endpoints import read_signing_key_file, signing_key_from_text
 
     path = args.vehicle_signing_key_file
     text = read_signing_key_file(path)  # the error names the file
@@ -183,7 +183,7 @@ def run_sensor_cmd(args: argparse.Namespace) -> int:
     if args.stats:
         make_out_dir(args.stats.parent, "--stats")
     if args.vehicle is not None:
-        from sim.vehicle.config import VehicleError, check_endpoint
+        from common.mavlink.endpoints import VehicleError, check_endpoint
 
         try:
             check_endpoint(args.vehicle)

@@ -33,7 +33,9 @@ from typing import Any
 
 from common.grid import Cell
 from common.mavlink import mavutil, ml
+from common.mavlink.endpoints import VehicleError, check_endpoint
 from common.mavlink.geo import GeoFrame
+from common.mavlink.protocol import MAV_CMD_TDE_STEP, CopterMode
 from sensor import vehicle_telemetry as vt
 from sensor.vehicle_results import (
     CommandRejectedError,
@@ -47,9 +49,6 @@ from sensor.vehicle_results import (
     VehicleTelemetry,
     signing_hint,
 )
-from sim.vehicle.commands import MAV_CMD_TDE_STEP
-from sim.vehicle.config import VehicleError, check_endpoint
-from sim.vehicle.kinematics import CopterMode
 
 log = logging.getLogger("tde.sensor.vehicle")
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from common.errors import TdeError
 from common.grid import Cell
 from common.mavlink import ml
-from sim.vehicle.commands import MAV_CMD_TDE_STEP
+from common.mavlink.protocol import MAV_CMD_TDE_STEP
 
 
 class VehicleLinkError(TdeError, RuntimeError):

@@ -32,7 +32,7 @@ def core_modules() -> list[str]:
 def test_core_imports_no_transport() -> None:
     mods = core_modules()
     assert "common.grid" in mods and "common.params" in mods
-    assert "common.mavlink.geo" in mods
+    assert "common.mavlink.geo" in mods and "common.mavlink.endpoints" in mods
     code = (
         "import importlib, sys\n"
         f"for m in {mods!r}: importlib.import_module(m)\n"

@@ -1,9 +1,10 @@
 """The MAVLink 2 pieces shared by the simulated vehicle (:mod:`sim.vehicle`) and the Sensor's
-client (:mod:`sensor.vehicle_link`): the grid <-> latitude/longitude frame (:mod:`.geo`).
+client (:mod:`sensor.vehicle_link`): the grid <-> latitude/longitude frame (:mod:`.geo`), the
+wire constants (:mod:`.protocol`) and the endpoint and signing-key syntax (:mod:`.endpoints`).
 
 ``from common.mavlink import ml, mavutil`` is how tde imports pymavlink: MAVLINK20 is set
 here, before the import, so every connection speaks MAVLink 2. pymavlink is only imported
-when ``ml`` or ``mavutil`` is first asked for, so :mod:`.geo` stays transport-free.
+when ``ml`` or ``mavutil`` is first asked for, so the submodules above stay transport-free.
 """
 
 from __future__ import annotations

@@ -133,7 +133,7 @@ def load_settings(args: argparse.Namespace) -> dict[str, Any]:
         if value is not None:
             settings[name] = value
     if args.signing_key_file is not None:
-        from sim.vehicle.config import read_signing_key_file
+        from common.mavlink.endpoints import read_signing_key_file
 
         settings["signing_key"] = read_signing_key_file(args.signing_key_file)
     return settings
@@ -143,10 +143,11 @@ def build_config(sysid: int, s: dict[str, Any]) -> Any:
     """A :class:`VehicleConfig` from merged settings; a UserError naming the flag (the
     ``[vehicle]`` key is the flag's name with ``_``) when a value is out of range. The
     speed-up, which is the clock's, is checked here too."""
+    from common.mavlink.endpoints import signing_key_from_text
     from common.mavlink.geo import GeoFrame
     from sim.vehicle.config import check_speedup
     from sim.vehicle.kinematics import KinematicLimits
-    from sim.vehicle.mavlink_vehicle import VehicleConfig, signing_key_from_text
+    from sim.vehicle.mavlink_vehicle import VehicleConfig
 
     failsafe = s["failsafe"]
     if not (math.isfinite(failsafe) and failsafe >= 0):  # also NaN

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from common.mavlink import ml
+from common.mavlink.protocol import MAV_CMD_TDE_STEP, MAX_LOCKSTEP_MS
 from sim.vehicle import kinematics as kin
 from sim.vehicle.config import MAX_STEP_S
 from sim.vehicle.missions import MissionProtocol
@@ -39,11 +40,6 @@ from sim.vehicle.telemetry import AUTOPILOT_VERSION, HOME_POSITION, vehicle_para
 if TYPE_CHECKING:
     from sim.vehicle.mavlink_vehicle import Vehicle
 
-#: Lockstep time advance: COMMAND_LONG param1 = simulated seconds (rounded to whole steps).
-MAV_CMD_TDE_STEP = 31010  # MAV_CMD_USER_1
-#: Latest lockstep clock, ms: TDE_STEP's ack carries time_boot_ms in the int32
-#: ``result_param2`` (24.8 simulated days); a step past it is DENIED.
-MAX_LOCKSTEP_MS = 2**31 - 1
 #: ArduPilot's magic ARM_DISARM param2 that forces a disarm in the air.
 FORCE_DISARM_MAGIC = 21196
 _RESULT_OF = {kin.RefusalKind.DENIED: ml.MAV_RESULT_DENIED,

@@ -1,25 +1,20 @@
-"""What a simulated vehicle is configured with, validated: :class:`VehicleConfig`, the
-MAVLink 2 signing key (:func:`signing_key_from_text`) and the endpoint syntax
-(:func:`check_endpoint`). Every bad value raises :class:`VehicleError` naming the field.
+"""What a simulated vehicle is configured with, validated: :class:`VehicleConfig` and the
+bounds of its settings (physics step, rates, altitude fence, lockstep step, speed-up). Every
+bad value raises :class:`VehicleError` naming the field; the endpoint syntax and the signing
+key are checked in :mod:`common.mavlink.endpoints`, shared with the Sensor's client.
 
 Pure (no pymavlink, no I/O); :mod:`sim.vehicle.mavlink_vehicle`, which opens the
-endpoints and serves them, re-exports all of it.
+endpoints and serves them, re-exports the configuration and the endpoint checks.
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
-from common.errors import TdeError
+from common.mavlink.endpoints import VehicleError
 from common.mavlink.geo import GeoFrame
 from sim.vehicle import kinematics as kin
-
-ENDPOINT_SCHEMES = ("udpin", "udpout", "tcpin", "tcp")
-#: The schemes that connect to a peer (the others listen).
-CONNECTING_SCHEMES = ("udpout", "tcp")
 
 #: Physics step bounds, simulated seconds. Below 1 ms a point mass gains nothing (ArduPilot
 #: Copter's main loop runs at 400 Hz) and a real-time vehicle only falls behind.
@@ -35,33 +30,6 @@ MAX_STEP_S = 3600.0
 #: Largest speed-up of a real-time vehicle (simulated seconds per wall second). Beyond it
 #: the vehicle only lags (see ``Vehicle.service``); lockstep runs as fast as it can anyway.
 MAX_SPEEDUP = 10_000.0
-
-
-class VehicleError(TdeError, ValueError):
-    """Bad vehicle configuration or endpoint; the message names the field."""
-
-
-def read_signing_key_file(path: Path) -> str:
-    """The text of a signing-key file (for :func:`signing_key_from_text`); VehicleError
-    naming the file if it cannot be read."""
-    try:
-        return Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise VehicleError(f"{path}: cannot read the signing key: {e}") from None
-
-
-def signing_key_from_text(text: str) -> bytes:
-    """A 32-byte MAVLink 2 signing key: 64 hex digits as they are, anything else is a
-    passphrase hashed with SHA-256 (the convention of MAVProxy's ``signing setup``)."""
-    text = text.strip()
-    if not text:
-        raise VehicleError("signing key: empty")
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text)
-        except ValueError:
-            pass
-    return hashlib.sha256(text.encode("utf-8")).digest()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -127,26 +95,3 @@ def check_speedup(factor: float) -> float:
         raise VehicleError(f"speedup must be a positive number of simulated seconds per wall "
                            f"second (at most {MAX_SPEEDUP:g}), got {factor!r}")
     return float(factor)
-
-
-def check_endpoint(endpoint: str) -> tuple[str, str, int]:
-    """Split ``scheme:host:port`` (schemes: udpin, udpout, tcpin, tcp), naming what is wrong.
-
-    Port 0 (any free port) is only for the listening schemes, udpin and tcpin: a
-    connecting endpoint on port 0 would send nowhere."""
-    parts = endpoint.split(":")
-    if len(parts) != 3 or parts[0] not in ENDPOINT_SCHEMES or not parts[1]:
-        raise VehicleError(
-            f"endpoint {endpoint!r}: expected SCHEME:HOST:PORT with SCHEME one of "
-            f"{', '.join(ENDPOINT_SCHEMES)}"
-        )
-    try:
-        port = int(parts[2])
-    except ValueError:
-        raise VehicleError(f"endpoint {endpoint!r}: port {parts[2]!r} is not a number") from None
-    if not 0 <= port <= 65535:
-        raise VehicleError(f"endpoint {endpoint!r}: port {port} out of range")
-    if port == 0 and parts[0] in CONNECTING_SCHEMES:
-        raise VehicleError(f"endpoint {endpoint!r}: port 0 (any free port) is only for the "
-                           f"listening schemes udpin and tcpin")
-    return parts[0], parts[1], port

@@ -12,7 +12,8 @@ position semi-implicitly (``p += v_new dt``). When it is within ``arrive_tol_m``
 the target and slow enough to stop in one step it snaps onto the target with zero
 velocity, so each target is reached after a deterministic, finite number of steps.
 
-Flight modes follow ArduPilot Copter's custom mode numbers (``CopterMode``).
+Flight modes follow ArduPilot Copter's custom mode numbers (``CopterMode``, defined in
+:mod:`common.mavlink.protocol`).
 The flight logic is a set of pure transition functions over the frozen
 :class:`CopterState`; a refused transition returns a :class:`Refusal` that the
 MAVLink shim turns into a COMMAND_ACK result.
@@ -27,20 +28,10 @@ import math
 from dataclasses import dataclass, replace
 
 from common.errors import TdeError
+from common.mavlink.protocol import CopterMode
 
 Vec3 = tuple[float, float, float]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
-
-
-class CopterMode(enum.IntEnum):
-    """ArduPilot Copter custom mode numbers (the HEARTBEAT ``custom_mode``) tde supports."""
-
-    STABILIZE = 0
-    GUIDED = 4
-    LOITER = 5
-    RTL = 6
-    LAND = 9
-    BRAKE = 17
 
 
 #: Modes from which the motors may be armed (ArduPilot refuses to arm in LAND / RTL).

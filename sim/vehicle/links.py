@@ -7,7 +7,7 @@ import socket
 from typing import Any
 
 from common.mavlink import mavutil
-from sim.vehicle.config import VehicleError, check_endpoint
+from common.mavlink.endpoints import VehicleError, check_endpoint
 
 
 def open_link(endpoint: str, *, sysid: int, compid: int, signing_key: bytes | None,

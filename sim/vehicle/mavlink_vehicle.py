@@ -4,9 +4,9 @@ The flight itself is :mod:`sim.vehicle.kinematics` (pure); this module only turn
 MAVLink messages into transitions of that model, streams telemetry and keeps time.
 The clocks are :mod:`sim.vehicle.clocks`, opening the endpoints :mod:`sim.vehicle.links`
 (both re-exported here).
-The configuration (:class:`VehicleConfig`, :func:`check_endpoint`,
-:func:`signing_key_from_text`, :class:`VehicleError`) is validated in
-:mod:`sim.vehicle.config` and re-exported here.
+The configuration (:class:`VehicleConfig`) is validated in :mod:`sim.vehicle.config`, the
+endpoints and the signing key (:func:`check_endpoint`, :func:`signing_key_from_text`,
+:class:`VehicleError`) in :mod:`common.mavlink.endpoints`; all are re-exported here.
 The message set and the COMMAND_ACK results are listed in ``docs/vehicle.md``.
 
 Time. Simulated time advances in fixed physics steps of ``physics_dt_s``; the
@@ -44,16 +44,17 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from common.mavlink import mavutil, ml
+from common.mavlink.endpoints import ENDPOINT_SCHEMES as ENDPOINT_SCHEMES  # re-exported
+from common.mavlink.endpoints import VehicleError
+from common.mavlink.endpoints import check_endpoint as check_endpoint  # re-exported
+from common.mavlink.endpoints import signing_key_from_text as signing_key_from_text  # re-exported
+from common.mavlink.protocol import MAV_CMD_TDE_STEP as MAV_CMD_TDE_STEP  # re-exported
 from sim.vehicle import kinematics as kin
 from sim.vehicle.clocks import Clock as Clock  # re-exported
 from sim.vehicle.clocks import ManualClock as ManualClock  # re-exported
 from sim.vehicle.clocks import WallClock
-from sim.vehicle.commands import MAV_CMD_TDE_STEP as MAV_CMD_TDE_STEP  # re-exported
 from sim.vehicle.commands import CommandHandler
-from sim.vehicle.config import ENDPOINT_SCHEMES as ENDPOINT_SCHEMES  # re-exported
-from sim.vehicle.config import VehicleConfig, VehicleError
-from sim.vehicle.config import check_endpoint as check_endpoint  # re-exported
-from sim.vehicle.config import signing_key_from_text as signing_key_from_text  # re-exported
+from sim.vehicle.config import VehicleConfig
 from sim.vehicle.links import bound_endpoint as bound_endpoint  # re-exported
 from sim.vehicle.links import open_link as open_link  # re-exported
 from sim.vehicle.links import reap_closed_tcp

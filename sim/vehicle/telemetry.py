@@ -14,7 +14,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from common.mavlink import ml
-from sim.vehicle.kinematics import CopterMode
+from common.mavlink.protocol import CopterMode
 
 if TYPE_CHECKING:
     from sim.vehicle.mavlink_vehicle import Vehicle

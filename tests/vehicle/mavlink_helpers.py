@@ -12,7 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from common.mavlink import mavutil, ml
-from sim.vehicle.kinematics import CopterMode
+from common.mavlink.protocol import CopterMode
 from sim.vehicle.mavlink_vehicle import VehicleConfig
 
 SYSID = 7

@@ -312,7 +312,9 @@ def test_bad_geo_frames_are_typed_errors(kwargs, field) -> None:
 
 
 def test_pure_modules_import_no_transport() -> None:
-    for path in (Path(kin.__file__), Path(geo_module.__file__)):
+    shared = Path(geo_module.__file__).parent
+    pure = [Path(kin.__file__), *(shared / f for f in ("geo.py", "protocol.py", "endpoints.py"))]
+    for path in pure:
         tree = ast.parse(path.read_text())
         imported = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
                     for a in n.names}

@@ -14,7 +14,7 @@ import pytest
 from vehicle.mavlink_helpers import KEY, NAN, SYSID, Client, R, config, ml
 
 from common.mavlink.geo import GeoFrame
-from sim.vehicle.kinematics import CopterMode
+from common.mavlink.protocol import CopterMode
 from sim.vehicle.mavlink_vehicle import (
     MAV_CMD_TDE_STEP,
     ManualClock,

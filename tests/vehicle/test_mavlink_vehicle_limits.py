@@ -12,10 +12,10 @@ import time
 import pytest
 from vehicle.mavlink_helpers import SYSID, Client, R, config, ml
 
+from common.mavlink.protocol import MAX_LOCKSTEP_MS
 from sensor.vehicle_results import VehicleTelemetry
 from sensor.vehicle_telemetry import TIME_BOOT_WRAP_MS, absorb_telemetry, unwrap_time_boot_ms
 from sim.vehicle import kinematics as kin
-from sim.vehicle.commands import MAX_LOCKSTEP_MS
 from sim.vehicle.mavlink_vehicle import (
     MAV_CMD_TDE_STEP,
     MAX_STEPS_PER_SERVICE,

@@ -13,8 +13,9 @@ import pytest
 from vehicle.mavlink_helpers import NAN, SYSID, Client, R, config, ml
 
 from common.mavlink.geo import GeoFrame
+from common.mavlink.protocol import CopterMode
 from sim.vehicle.cli import build_config, load_settings, main
-from sim.vehicle.kinematics import CopterMode, KinematicLimits
+from sim.vehicle.kinematics import KinematicLimits
 from sim.vehicle.mavlink_vehicle import (
     MAV_CMD_TDE_STEP,
     ManualClock,

@@ -11,11 +11,12 @@ import sys
 import pytest
 from vehicle.mavlink_helpers import config, ml
 
+from common.mavlink.endpoints import VehicleError, check_endpoint
 from common.mavlink.geo import MAX_MAP_EXTENT_M, GeoError, GeoFrame
 from sensor.vehicle_link import VehicleLink, VehicleLinkError
 from sim.vehicle import kinematics as kin
 from sim.vehicle.cli import main
-from sim.vehicle.config import MAX_ALT_M, MAX_SPEEDUP, VehicleConfig, VehicleError, check_endpoint
+from sim.vehicle.config import MAX_ALT_M, MAX_SPEEDUP, VehicleConfig
 from sim.vehicle.mavlink_vehicle import ManualClock, Vehicle, WallClock
 from sim.vehicle.telemetry import STREAM_ORDER
 

@@ -13,6 +13,7 @@ from typing import Any
 import pytest
 
 from common.mavlink.geo import GeoFrame
+from common.mavlink.protocol import CopterMode
 from sensor.vehicle_link import (
     CommandRejectedError,
     CommandTimeoutError,
@@ -23,7 +24,7 @@ from sensor.vehicle_link import (
     VehicleLink,
     VehicleLinkError,
 )
-from sim.vehicle.kinematics import CopterMode, KinematicLimits
+from sim.vehicle.kinematics import KinematicLimits
 from sim.vehicle.mavlink_vehicle import Vehicle, VehicleConfig, WallClock
 from sim.vehicle.process import VehicleProcessError, client_endpoint, start_vehicle
 
@@ -301,9 +302,9 @@ def test_fly_vehicle_signs_for_a_signed_vehicle(tmp_path) -> None:
     """`tde sensor --vehicle-signing-key-file`: the Sensor's link flies a vehicle started
     with the same key; without it the vehicle ignores the Sensor."""
     from common.errors import TdeError
+    from common.mavlink.endpoints import signing_key_from_text
     from common.mission import Mission
     from sensor.runtime import fly_vehicle, land_vehicle
-    from sim.vehicle.config import signing_key_from_text
     from sim.world import World
 
     keyfile = tmp_path / "v.key"
@@ -341,7 +342,7 @@ def test_the_example_in_the_docs_runs() -> None:
 def test_a_long_refusal_reason_reaches_the_link_whole(fleet) -> None:
     """The vehicle's reason for refusing a TDE_STEP past 24.8 days is 95 characters: it
     arrives as chunked STATUSTEXTs and the link's error carries all of it."""
-    from sim.vehicle.commands import MAX_LOCKSTEP_MS
+    from common.mavlink.protocol import MAX_LOCKSTEP_MS
 
     served, link = fleet(lockstep=True, physics_dt_s=1.0, link={"lockstep": True})
     link.wait_heartbeat(5.0)
