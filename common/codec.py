@@ -44,7 +44,7 @@ import numpy as np
 from common.codebook import Codebook, CodebookError
 from common.compression import Quantiser, place
 from common.constraints import Abstraction
-from common.errors import TdeError
+from common.errors import TdeError, is_int
 from common.grid import Cell, window_fits
 from common.params import Params
 
@@ -166,7 +166,7 @@ def encode_message(msg: SensorMessage, codebook: Codebook, fmt: PayloadFormat) -
     """
     fmt.check_codebook(codebook)
     header = _pack_header(msg)
-    if not _is_int(msg.theta) or msg.theta not in codebook.thetas:
+    if not is_int(msg.theta, numpy=True) or msg.theta not in codebook.thetas:
         raise CodecError(f"theta={msg.theta!r} is not in the codebook (1..{len(codebook)})")
     k = codebook.template(msg.theta).k
     fields = [_values(msg.mean, k, "mean", fmt.mean_quantiser)]
@@ -192,13 +192,9 @@ def _pack_header(msg: SensorMessage) -> bytes:
         ("position row", row, 0xFFFF),
         ("position col", col, 0xFFFF),
     ):
-        if not _is_int(value) or not 0 <= value <= hi:
+        if not is_int(value, numpy=True) or not 0 <= value <= hi:
             raise CodecError(f"{name} must be an integer in [0, {hi}], got {value!r}")
     return _HEADER.pack(FORMAT_VERSION, int(msg.sensor_id), int(msg.t), int(row), int(col))
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
 def _values(values: np.ndarray | None, k: int, name: str, quantiser: Quantiser) -> np.ndarray:

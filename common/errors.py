@@ -4,6 +4,8 @@ log it and count it, and never see a raw exception from bad bytes or files."""
 
 from __future__ import annotations
 
+import numbers
+
 
 class TdeError(Exception):
     """Base class of every input error tde raises on purpose."""
@@ -11,3 +13,10 @@ class TdeError(Exception):
 
 class UserError(TdeError):
     """A problem with a command-line flag or argument."""
+
+
+def is_int(value: object, *, numpy: bool = False) -> bool:
+    """True for an ``int`` that is not a ``bool`` (with ``numpy=True``, numpy integers
+    too): the integer check of every validator of untrusted input."""
+    kinds = numbers.Integral if numpy else int
+    return isinstance(value, kinds) and not isinstance(value, bool)

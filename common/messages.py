@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import msgpack
 
-from common.errors import TdeError
+from common.errors import TdeError, is_int
 from common.grid import Cell
 
 PLAN_VERSION = 1
@@ -85,17 +85,14 @@ class PlanMessage:
         version, t, done, flat_path, flat_act = obj
         if version != PLAN_VERSION:
             raise MessageError(f"plan message version {version!r} (expected {PLAN_VERSION})")
-        if not _is_int(t) or t < 0:
+        if not is_int(t) or t < 0:
             raise MessageError(f"plan round must be a non-negative integer, got {t!r}")
         if not isinstance(done, bool):
             raise MessageError("plan 'done' flag must be a boolean")
         for name, flat in (("path", flat_path), ("actions", flat_act)):
-            if not isinstance(flat, list) or len(flat) % 2 or not all(map(_is_int, flat)):
+            if not isinstance(flat, list) or len(flat) % 2 or not all(map(is_int, flat)):
                 raise MessageError(f"plan {name} must be a flat list of integer pairs")
         path = tuple((flat_path[i], flat_path[i + 1]) for i in range(0, len(flat_path), 2))
         actions = {flat_act[i]: flat_act[i + 1] for i in range(0, len(flat_act), 2)}
         return cls(t=t, path=path, actions=actions, done=done)
 
-
-def _is_int(v: object) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)

@@ -7,6 +7,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from common.errors import is_int
 from common.grid import Cell
 from common.params import ConfigError
 from common.tomlfile import toml_value
@@ -31,10 +32,6 @@ def _only(t: Mapping[str, Any], known: set[str], source: str, where: str) -> Non
         )
 
 
-def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
 @dataclass(frozen=True)
 class _Reader:
     """Typed reads of one table; every error names the file, the table and the field."""
@@ -54,7 +51,7 @@ class _Reader:
         if key not in self.t:
             return default
         v = self.t[key]
-        if not _is_int(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
+        if not is_int(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
             rng = f" in {lo}..{hi}" if hi is not None else (f" >= {lo}" if lo is not None else "")
             raise self._fail(key, f"must be an integer{rng}")
         return int(v)
@@ -63,7 +60,7 @@ class _Reader:
         if key not in self.t:
             return default
         v = self.t[key]
-        ok = (_is_int(v) or isinstance(v, float)) and math.isfinite(v)
+        ok = (is_int(v) or isinstance(v, float)) and math.isfinite(v)
         if not ok or (positive and v <= 0) or (not positive and v < 0):
             raise self._fail(
                 key, "must be a " + ("positive" if positive else "non-negative") + " number"
@@ -94,11 +91,11 @@ class _Reader:
         if key not in self.t:
             return None
         v = self.t[key]
-        dims = [v] if _is_int(v) else v
+        dims = [v] if is_int(v) else v
         if (
             not isinstance(dims, list)
             or len(dims) not in (1, 2)
-            or not all(_is_int(d) and d >= 1 for d in dims)
+            or not all(is_int(d) and d >= 1 for d in dims)
         ):
             raise self._fail(key, "must be a positive integer H or [H, W]")
         return (int(dims[0]), int(dims[-1]))
@@ -107,7 +104,7 @@ class _Reader:
         if key not in self.t:
             return None
         v = self.t[key]
-        if not isinstance(v, list) or len(v) != 2 or not all(_is_int(x) and x >= 0 for x in v):
+        if not isinstance(v, list) or len(v) != 2 or not all(is_int(x) and x >= 0 for x in v):
             raise self._fail(key, "must be [row, col], two non-negative integers")
         return (int(v[0]), int(v[1]))
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from common.errors import TdeError
+from common.errors import TdeError, is_int
 from common.grid import Cell
 from common.tomlfile import read_toml
 
@@ -178,10 +178,6 @@ def _coerce(source: str, key: str, _type: object, value: Any) -> Any:
 MAX_T = 65_535
 
 
-def _is_int(x: object) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool)
-
-
 def _check(p: Params) -> None:
     def need(ok: bool, name: str, what: str) -> None:
         if not ok:
@@ -203,9 +199,9 @@ def _check(p: Params) -> None:
         need(1 <= side <= 63 and side % 2 == 1, name, "must be an odd integer in 1..63")
     need(0 <= p.T <= MAX_T, "T", f"must lie in 0..{MAX_T}")
     need(p.ell >= 0, "ell", "must be >= 0")
-    need(_is_int(p.sensor_speed) and p.sensor_speed >= 1, "sensor_speed",
+    need(is_int(p.sensor_speed) and p.sensor_speed >= 1, "sensor_speed",
          "must be an integer >= 1 (cells per round)")
-    need(_is_int(p.sensor_start_radius) and p.sensor_start_radius >= 0, "sensor_start_radius",
+    need(is_int(p.sensor_start_radius) and p.sensor_start_radius >= 0, "sensor_start_radius",
          "must be an integer >= 0 (cells)")
     need(p.connectivity in (4, 8), "connectivity", "must be 4 or 8")
     need(0 < p.vi_tol < 1, "vi_tol", "must lie in (0, 1)")
