@@ -47,9 +47,10 @@ from common.codebook import default_codebook
 from common.codec import PayloadFormat
 from common.grid import Cell
 from common.messages import (
+    ACTOR_PRESENCE_KEY,
     PLAN_KEY,
-    PRESENCE_PREFIX,
     SENSOR_KEY_PREFIX,
+    SENSOR_PRESENCE_EXPR,
     PlanMessage,
     sensor_id_from_key,
     sensor_id_from_text,
@@ -59,9 +60,6 @@ from sim.episode import RoundRecord
 from sim.world import World
 
 log = logging.getLogger("tde.actor")
-
-ACTOR_PRESENCE_KEY = f"{PRESENCE_PREFIX}/a"
-SENSOR_PRESENCE_EXPR = f"{PRESENCE_PREFIX}/{SENSOR_KEY_PREFIX}/*"
 
 Framing = Callable[[str, int], int]
 

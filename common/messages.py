@@ -29,6 +29,14 @@ PLAN_KEY = "p"
 SENSOR_KEY_PREFIX = "s"
 PRESENCE_PREFIX = "l"
 MAX_PLAN_BYTES = 1 << 20
+#: The Actor's liveliness token, and the expression matching every Sensor's.
+ACTOR_PRESENCE_KEY = f"{PRESENCE_PREFIX}/a"
+SENSOR_PRESENCE_EXPR = f"{PRESENCE_PREFIX}/{SENSOR_KEY_PREFIX}/*"
+
+
+def sensor_presence_key(sensor_id: int) -> str:
+    """The liveliness token of Sensor ``sensor_id``: ``l/s/<id>``."""
+    return f"{PRESENCE_PREFIX}/{SENSOR_KEY_PREFIX}/{sensor_id}"
 
 
 def sensor_key(sensor_id: int, prefix: str = "") -> str:
@@ -95,4 +103,5 @@ class PlanMessage:
         path = tuple((flat_path[i], flat_path[i + 1]) for i in range(0, len(flat_path), 2))
         actions = {flat_act[i]: flat_act[i + 1] for i in range(0, len(flat_act), 2)}
         return cls(t=t, path=path, actions=actions, done=done)
+
 

@@ -42,20 +42,18 @@ from common.codec import PayloadFormat
 from common.errors import TdeError
 from common.grid import Cell
 from common.link_model import ThrottledBus, TokenBucketLink
-from common.messages import PRESENCE_PREFIX, SENSOR_KEY_PREFIX, MessageError, PlanMessage
+from common.messages import (
+    ACTOR_PRESENCE_KEY,
+    MessageError,
+    PlanMessage,
+    sensor_key,
+    sensor_presence_key,
+)
 from common.mission import Mission
 from sensor.node import BodyError, SensorLogic, SensorNode
 from sim.world import SimulatedSensorBody, World
 
 log = logging.getLogger("tde.sensor")
-
-ACTOR_PRESENCE_KEY = f"{PRESENCE_PREFIX}/a"
-
-
-def sensor_presence_key(sensor_id: int) -> str:
-    """The liveliness token of Sensor ``sensor_id``: ``l/s/<id>``."""
-    return f"{PRESENCE_PREFIX}/{SENSOR_KEY_PREFIX}/{sensor_id}"
-
 
 @dataclass
 class SensorRound:
@@ -276,7 +274,7 @@ def run_sensor(
     inner: Bus = bus
     if link_cfg.throttled:
         shaper = TokenBucketLink(link_cfg.budget())  # type: ignore[arg-type]
-        throttled = ThrottledBus(bus, {f"{SENSOR_KEY_PREFIX}/{sensor_id}": shaper}, time.monotonic)
+        throttled = ThrottledBus(bus, {sensor_key(sensor_id): shaper}, time.monotonic)
         inner = throttled
     metered = _MeteredBus(inner)
     node = SensorNode(logic, metered, body)
