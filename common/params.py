@@ -89,16 +89,6 @@ class Params:
         _check(self)
 
     # -- derived -------------------------------------------------------------
-    @property
-    def bits_per_value(self) -> int:
-        """Bits per transmitted scalar: n_m / 2 (mean and variance each)."""
-        return self.n_m // 2
-
-    def n_theta(self, k: int) -> int:
-        """Eq. (bit_abstr): n^theta = k n_m + n_a, with n_m halved when V is not sent."""
-        n_m = self.n_m if self.transmit_variance else self.n_m // 2
-        return k * n_m + self.n_a
-
     def lam(self, k: int) -> float:
         """Communication cost lambda(theta) = lambda_per_cell * k^theta (Eq. encoder)."""
         return self.lambda_per_cell * k

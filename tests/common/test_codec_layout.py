@@ -45,12 +45,14 @@ def test_body_bits_hand_worked():
 
 
 @pytest.mark.parametrize("transmit_variance", [True, False])
-def test_body_bits_agree_with_params(transmit_variance):
+def test_body_bits_follow_the_params(transmit_variance):
+    # Eq. (bit_abstr) by hand: n^theta = n_a + k n_m, n_m halved without the variance
     params = Params(n_m=16, n_a=5, transmit_variance=transmit_variance)
     fmt = PayloadFormat.from_params(params)
     assert (fmt.n_m, fmt.n_a, fmt.transmit_variance) == (16, 5, transmit_variance)
+    per_cell = 16 if transmit_variance else 8
     for k in (1, 7, 49):
-        assert fmt.body_bits(k) == params.n_theta(k)
+        assert fmt.body_bits(k) == 5 + k * per_cell
 
 
 @pytest.mark.parametrize("fmt", [FMT, FMT_NO_VAR, PayloadFormat(n_m=10, n_a=5)])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from common.codec import PayloadFormat
 from common.params import DEFAULT_PARAMS, ConfigError, Params, load_params
 
 
@@ -16,11 +17,14 @@ def test_defaults_are_the_papers() -> None:
 
 
 def test_bits_per_abstraction_eq_bit_abstr() -> None:
-    # n^theta = k n_m + n_a: full resolution 49 * 24 + 4, rows 7 * 24 + 4
-    assert DEFAULT_PARAMS.n_theta(49) == 1180
-    assert DEFAULT_PARAMS.n_theta(7) == 172
+    # n^theta = k n_m + n_a (its one home: PayloadFormat.body_bits): full resolution
+    # 49 * 24 + 4, rows 7 * 24 + 4
+    fmt = PayloadFormat.from_params(DEFAULT_PARAMS)
+    assert fmt.body_bits(49) == 1180
+    assert fmt.body_bits(7) == 172
     # variance not transmitted: n_m halved
-    assert DEFAULT_PARAMS.replace(transmit_variance=False).n_theta(49) == 592
+    assert PayloadFormat.from_params(DEFAULT_PARAMS.replace(transmit_variance=False)) \
+        .body_bits(49) == 592
 
 
 def test_toml_roundtrip(tmp_path) -> None:
