@@ -191,7 +191,6 @@ class ActorLogic:
         self.stats.payload_bytes[msg.sensor_id] += len(payload)
         self.stats.messages[msg.sensor_id] += 1
         self._check_start(msg.sensor_id, msg.t, msg.position)
-        self.sensor_positions[msg.sensor_id] = msg.position
         self.sensor_positions[msg.sensor_id] = self._moved(msg.position, msg.sensor_id)
         return Verdict.ACCEPTED
 

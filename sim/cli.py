@@ -106,13 +106,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.set_defaults(func=run_experiment)
 
 
-def build_sim_args(argv: list[str]) -> argparse.Namespace:
-    """Parse ``tde sim`` flags (for callers such as ``tde demo``)."""
-    parser = argparse.ArgumentParser(prog="tde")
-    register(parser.add_subparsers(dest="command"))
-    return parser.parse_args(["sim", *argv])
-
-
 def run_sim(args: argparse.Namespace) -> int:
     from sim.episode import run_episode
     from sim.experiments import episode_starts
