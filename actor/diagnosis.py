@@ -3,8 +3,8 @@
 Only the simulator (or a mission whose processes read the true map) can say this; the
 Actor itself never knows the true map. Per round ``t`` the planner priced the values
 ``y`` (``xhat*_t``, or what ``plan_on`` makes of it: :mod:`actor.plan_values`) and
-planned ``pi*_t`` (Eq. path). A cell is *priced traversable* when ``y <= eps``
-(``P_eps`` of Eq. cell_cost) and *is* traversable when ``x <= eps`` on the true map.
+planned ``pi*_t`` (Eq. (path)). A cell is *priced traversable* when ``y <= eps``
+(``P_eps`` of Eq. (cell_cost)) and *is* traversable when ``x <= eps`` on the true map.
 Counted per round, on ``pi*_t`` without the Actor's own cell:
 
 * ``false_free_sensor``: priced traversable, an obstacle in truth, and the price came
@@ -17,7 +17,7 @@ Counted per round, on ``pi*_t`` without the Actor's own cell:
 * ``sensor_cells``: cells whose price came from Sensor data (covered, not seen), right
   or wrong: how far the data drew the plan;
 
-and, on the best path from ``p^A_t`` to the goal on the *true* map (Eq. path over
+and, on the best path from ``p^A_t`` to the goal on the *true* map (Eq. (path) over
 ``x``), ``hidden``: its cells that the planner priced as obstacles, free in truth: a
 route the data hid; ``excess``: how many cells longer ``pi*_t`` is than that best path
 (negative when the plan, ignorant of obstacles ahead, is shorter than any real route).

@@ -2,10 +2,10 @@
 
 Round ``t``, with the Actor at ``p^A_t`` (its own 5 x 5 view already recorded):
 
-1. :meth:`ActorLogic.plan` decodes everything accepted so far (Eq. decod_paper
-   over C^A_t), plans pi*_t (Eq. path), and, with central selection, computes
-   h_t (Eq. bounds), W_t and R_t (Eq. path_weights, reward) and every active
-   Sensor's action u^s_t (Algorithm 1); the runner publishes the plan;
+1. :meth:`ActorLogic.plan` decodes everything accepted so far (Eq. (decod_paper)
+   over C^A_t), plans pi*_t (Eq. (path)), and, with central selection, computes
+   h_t (Eq. (bounds)), W_t and R_t (Eq. (path_weights), Eq. (reward)) and every
+   active Sensor's action u^s_t (Algorithm 1); the runner publishes the plan;
 2. :meth:`ActorLogic.receive` checks each Sensor payload (typed verdicts:
    accepted, malformed, stale, duplicate, forged) and holds the accepted ones;
 3. :meth:`ActorLogic.close_round` adds the round's payloads to C^A_t in
@@ -88,7 +88,7 @@ class ActorLogic:
         self.decoder = IncrementalDecoder(n)
         # cells some accepted abstraction covers (for diagnosis: actor.diagnosis)
         self.covered = np.zeros(n, dtype=bool)
-        # the values the last plan priced (Eq. cell_cost of them): xhat, or plan_on's
+        # the values the last plan priced (Eq. (cell_cost) of them): xhat, or plan_on's
         self.plan_values: np.ndarray | None = None
         self.position: Cell = params.start
         self.trajectory: list[Cell] = [params.start]

@@ -1,4 +1,4 @@
-"""The Actor's Path Planner: vertex costs (Eq. cell_cost) and the optimal path (Eq. path).
+"""The Actor's Path Planner: vertex costs, Eq. (cell_cost), and the optimal path, Eq. (path).
 
 Graph
 -----
@@ -112,7 +112,7 @@ def cell_cost(xhat: np.ndarray, *, a: float, eps: float) -> np.ndarray:
 
 
 def path_cost(values: np.ndarray, path: Sequence[Cell], *, a: float, eps: float) -> float:
-    """Sum of ``c_eps`` (Eq. cell_cost) over the cells of ``path``, duplicates counted.
+    """Sum of ``c_eps`` of Eq. (cell_cost) over the cells of ``path``, duplicates counted.
 
     ``values`` is the ``(H, W)`` map the costs are taken from (an estimate
     ``xhat`` or the true map ``x``); an empty path costs 0.

@@ -6,10 +6,10 @@ order as :func:`sim.episode.run_episode`, and times two parts of each round
 (``time.perf_counter``, wall seconds):
 
 * the Actor: :meth:`actor.node.ActorLogic.plan` (decode of everything received,
-  Eq. decod_paper; the path, Eq. path; h_t, W_t, R_t and every Sensor's action,
+  Eq. (decod_paper); the path, Eq. (path); h_t, W_t, R_t and every Sensor's action,
   Algorithm 1) and :meth:`~actor.node.ActorLogic.close_round`;
 * one Sensor's encoder step: Sensor 1's :meth:`sensor.node.SensorNode.poll` (sense,
-  W_t, Eq. encoder over the codebook with its decodes, publish, move).
+  W_t, Eq. (encoder) over the codebook with its decodes, publish, move).
 
 ``round_s`` is their sum: what one round costs when the Sensors run in parallel on
 their own machines, as they do in a mission. Reported per configuration: the medians

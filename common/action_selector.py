@@ -1,5 +1,5 @@
-"""The Sensor Action Selector (Algorithm 1 alg:sensor_action_selector, Eqs. reward_MDP,
-value_function).
+"""The Sensor Action Selector (Algorithm 1 alg:sensor_action_selector, Eq. (reward_MDP),
+Eq. (value_function)).
 
 Per Sensor ``s`` an MDP ``<L^s, U^s, R~^s, gamma, p>`` is solved at every step. A
 Sensor moves ``speed`` cells per round (``Params.sensor_speed``; 1 in the paper,

@@ -103,7 +103,7 @@ SYMBOLS = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789!$%&*+-
 
 @dataclass(frozen=True)
 class Template:
-    """A compression template theta on an ``height x width`` window (eq:variance's A^theta).
+    """A compression template theta on an ``height x width`` window (A^theta of Eq. (variance)).
 
     ``groups[i]``: window-local row-major indices of the members of compressed
     cell ``i`` (stored sorted). Derived, read-only: ``members`` (all member

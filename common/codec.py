@@ -1,4 +1,4 @@
-"""Bit-exact codec of a Sensor's abstraction triplet ``(o, V, theta)`` and position (eq:bit_abstr).
+"""Bit-exact codec of an abstraction triplet ``(o, V, theta)`` and position, Eq. (bit_abstr).
 
 Payload = an 8-byte header (counted apart from the paper's bits) + the body.
 
@@ -21,7 +21,7 @@ first), ``b = n_m / 2`` bits per value::
     zero bits  padding to a whole byte, only at the very end
 
 so the body has ``body_bits(k) = n_a + k n_m`` bits (``n_a + k n_m / 2``
-without the variance), eq:bit_abstr's n^theta, and a payload is exactly
+without the variance), n^theta of Eq. (bit_abstr), and a payload is exactly
 ``HEADER_BYTES + ceil(body_bits(k) / 8)`` bytes. Values are clamped to their
 range and rounded to the nearest level; the decoded value is within half a
 step (``Quantiser.tolerance``) of the sent one.
@@ -60,7 +60,7 @@ HEADER_BYTES: int = _HEADER.size  # 8
 
 @dataclass(frozen=True)
 class PayloadFormat:
-    """eq:bit_abstr: ``n_m`` bits per compressed cell (mean + variance), ``n_a`` for theta."""
+    """Eq. (bit_abstr): ``n_m`` bits per compressed cell (mean + variance), ``n_a`` for theta."""
 
     n_m: int = 24
     n_a: int = 4
@@ -88,7 +88,7 @@ class PayloadFormat:
         return self.n_m // 2
 
     def body_bits(self, k: int) -> int:
-        """eq:bit_abstr: n^theta = n_a + k n_m (n_m / 2 per cell without the variance), in bits."""
+        """Eq. (bit_abstr): n^theta = n_a + k n_m (n_m / 2 a cell without the variance), in bits."""
         per_cell = self.n_m if self.transmit_variance else self.bits_per_value
         return self.n_a + k * per_cell
 

@@ -1,7 +1,7 @@
 """Compression of a sensed window with a template, placement on the map, uniform quantisers.
 
 ``compress`` implements ``o = A^theta x`` and the compression variance of
-eq:variance, ``V_i = sum_j A_ij (x_j - o_i)^2 = (1/N_i) sum_{j in i} (x_j - o_i)^2``,
+Eq. (variance), ``V_i = sum_j A_ij (x_j - o_i)^2 = (1/N_i) sum_{j in i} (x_j - o_i)^2``,
 on the window-local vector ``x`` (row-major, see :mod:`common.grid`). For
 ``x in [0, 1]`` every ``o_i`` lies in [0, 1] and every ``V_i`` in [0, 1/4]
 (a spread of values in [0, 1] about their mean is at most 1/4).
@@ -33,7 +33,7 @@ class CompressionError(TdeError, ValueError):
 
 
 def compress(window_values: np.ndarray, template: Template) -> tuple[np.ndarray, np.ndarray]:
-    """eq:variance: ``(o, V)`` of the window under ``template``, each of shape ``(k,)``.
+    """Eq. (variance): ``(o, V)`` of the window under ``template``, each of shape ``(k,)``.
 
     ``window_values``: the window's traversability in [0, 1], shape
     ``(height*width,)`` window-local row-major (a ``(height, width)`` array is

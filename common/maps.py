@@ -278,7 +278,7 @@ def check_start_goal(
 ) -> None:
     """Raise MapError unless start and goal are on the map, free and connected.
 
-    Free means ``x <= eps`` (the paper's P_eps, Eq. cell_cost); connected means a
+    Free means ``x <= eps`` (the paper's P_eps of Eq. (cell_cost)); connected means a
     path of free cells with ``connectivity`` 4 (edge) or 8 (edge or corner) neighbours.
     """
     if connectivity not in (4, 8):

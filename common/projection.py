@@ -1,9 +1,9 @@
 """The decoder's projection problem and its optimality certificate.
 
 :class:`BallProjection` is the QP left after the decoder's deductions, the projection of
-a point onto slabs ``l <= G x <= u`` (the compressed cells' mean rows, Eq.
-(constraints_abstraction)), a box and balls ``||v_g(x)|| <= r_g`` (the variance bounds,
-centred at ``o_i`` in exact mode or at the group's own mean when quantised).
+a point onto slabs ``l <= G x <= u`` (the compressed cells' mean rows,
+Eq. (constraints_abstraction)), a box and balls ``||v_g(x)|| <= r_g`` (the variance
+bounds, centred at ``o_i`` in exact mode or at the group's own mean when quantised).
 :func:`kkt_residuals` certifies an answer whichever method produced it;
 :func:`project_affine` is the closed-form solution when only equalities are active;
 :class:`ActiveSet` names which constraints hold with equality (a guess for

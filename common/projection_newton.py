@@ -1,7 +1,7 @@
 """The active-set Newton method on a :class:`common.projection.BallProjection`.
 
-The projection is one component of Eq. (decod_paper) over the sets of Eq.
-(constraints_abstraction); units as there: map values in [0, 1], radii in value units.
+The projection is one component of Eq. (decod_paper) over the sets of
+Eq. (constraints_abstraction); units as there: map values in [0, 1], radii in value units.
 
 Each round solves the KKT equations of a guessed active set (rows and box bounds as
 equalities, cones as ``||v_g||^2 = r_g^2``) by Newton's method, then drops constraints

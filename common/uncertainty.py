@@ -2,9 +2,9 @@
 
 For a cell ``j`` and every compressed cell ``i`` containing it (all abstractions
 received so far), Eq. (variance) gives ``|x_j - o_i| <= nu_i = sqrt(N_i V_i)``
-(Eq. variance_ineq), so ``max_i (o_i - nu_i) <= x_j <= min_i (o_i + nu_i)``
-(Eq. x_bounds) for the true map and for every valid estimate, and
-``h_j = min_i (nu_i + o_i) + min_i (nu_i - o_i)`` (Eq. bounds_b) is the width of
+(Eq. (variance_ineq)), so ``max_i (o_i - nu_i) <= x_j <= min_i (o_i + nu_i)``
+(Eq. (x_bounds)) for the true map and for every valid estimate, and
+``h_j = min_i (nu_i + o_i) + min_i (nu_i - o_i)`` (Eq. (bounds_b)) is the width of
 that interval. Units: map values in [0, 1], ``h_j`` in the same units.
 
 Conventions (implemented here, relied on by the encoder and the action selector):

@@ -1,4 +1,4 @@
-"""Path weights around the Actor's path (Eq. path_weights) and the reward R_t (Eq. reward).
+"""Path weights around the Actor's path, Eq. (path_weights), and the reward R_t, Eq. (reward).
 
 Eq. (path_weights): for every map cell ``p``,
 

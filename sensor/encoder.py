@@ -4,7 +4,7 @@ For every template ``theta`` the Sensor compresses its current 7 x 7 window,
 puts the values through the codec's quantisers exactly as the Actor will
 receive them, adds the candidate to its *own* constraint set ``C_t^s`` and
 predicts the Actor's decoder on it (the paper: "the estimation vector is
-computed using (decod_paper) with the constraint set C_t^s"). It then scores
+computed using Eq. (decod_paper) with the constraint set C_t^s"). It then scores
 
     J(theta) = beta D + (1 - beta) H + lambda(theta),
     D = || W o (x~ - xhat(theta_{0:t})) ||^2   over the cells the Sensor has observed,
@@ -18,8 +18,8 @@ Units: map values in [0, 1]; J is dimensionless.
 
 Pruning (exact, on by default)
 ------------------------------
-``H(theta)`` needs no decode: ``h`` is Eq. (bounds) of the interval bounds Eq.
-(x_bounds), which :meth:`~common.decoder_incremental.IncrementalDecoder.uncertainty_bound_with`
+``H(theta)`` needs no decode: ``h`` is Eq. (bounds) of the interval bounds
+Eq. (x_bounds), which :meth:`~common.decoder_incremental.IncrementalDecoder.uncertainty_bound_with`
 computes directly. A candidate changes ``xhat`` only on the cells
 :meth:`~common.decoder_incremental.IncrementalDecoder.changed_cells` names;
 elsewhere it equals the set's own decode bit for bit. So

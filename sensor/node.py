@@ -5,8 +5,8 @@ simulated world, or the vehicle's telemetry):
 
 1. reads the Actor's plan of round ``t`` (path pi*_t, its action u^s_t);
 2. senses its 7 x 7 window and records it (x~);
-3. turns pi*_t into the weights W_t (Eq. path_weights, the "Path Converter"),
-   runs the encoder (Eq. encoder) and publishes the bit-exact payload;
+3. turns pi*_t into the weights W_t (Eq. (path_weights), the "Path Converter"),
+   runs the encoder (Eq. (encoder)) and publishes the bit-exact payload;
 4. adds the sent abstraction to its own constraint set C^s_t;
 5. picks its next cell: the Actor's action (central selection, Scenario 1),
    its own value iteration on its own uncertainty (single Sensor,

@@ -171,7 +171,7 @@ def _run_pairs(scenario: Scenario, grid: GridMap, params: Params, *, sims: int, 
                diagnoses: list[dict] | None = None) -> tuple[list[dict], dict]:
     """:func:`run_scenario` with a start and goal per episode (sim.pairs): every episode
     has its own Uninformed run, C_max(i), and best path, C_opt(i); r_cost averages
-    C(i) / C_max(i) (Eq. time_ratio with the episode's own C_max)."""
+    C(i) / C_max(i) (Eq. (time_ratio) with the episode's own C_max)."""
     from sim.pairs import draw_start_goal
 
     tasks, c_opt = [], {}
@@ -207,7 +207,7 @@ def _run_pairs(scenario: Scenario, grid: GridMap, params: Params, *, sims: int, 
 def full_knowledge_cost(grid: GridMap, params: Params) -> float:
     """C_opt: the Eq. (cell_cost) sum of the best Eq. (path) on the *true* map, start
     included (as C is; a wall is crossed at N (eps + a) per cell, as the Actor would pay).
-    No method can cost less, so ``C_opt / C_max`` is the floor of r_cost (Eq. time_ratio)."""
+    No method can cost less, so ``C_opt / C_max`` is the floor of r_cost, Eq. (time_ratio)."""
     best = plan_path(grid.values, params.start, params.goal, a=params.a, eps=params.eps,
                      connectivity=params.connectivity)
     return float(best.cost)

@@ -67,7 +67,7 @@ class LinkEpisode:
     reached_goal: bool
     cost: float
     steps: int
-    bits: int  # body bits the Actor accepted (eq:bit_abstr)
+    bits: int  # body bits the Actor accepted, Eq. (bit_abstr)
     offered_bits: int  # payload bits (header included) the Sensors handed to their links
     rounds: int  # communicating rounds
     on_time: int
