@@ -17,8 +17,8 @@ import time
 from pathlib import Path
 
 import pytest
-from bus_conformance import collect, wait_for
 
+from common.bus_conformance import collect, wait_for
 from common.zenoh_bus import ZenohBus, ZenohBusError
 from common.zenoh_config import get, load_file, make_config
 from common.zenoh_endpoints import free_tcp_port

@@ -12,9 +12,9 @@ import dataclasses
 import time
 
 import pytest
-from bus_conformance import BusConformance, closing_all, collect, wait_for
 
 from common.bus import Bus
+from common.bus_conformance import BusConformance, closing_all, collect, wait_for
 from common.link_model import LinkBudget, ThrottledBus, TokenBucketLink
 from common.tcp_relay import TcpRelay
 from common.zenoh_bus import ZenohBus, ZenohBusError, framing_bytes

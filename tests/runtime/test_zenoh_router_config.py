@@ -20,9 +20,9 @@ import time
 from pathlib import Path
 
 import pytest
-from bus_conformance import closing_all, collect, wait_for
 from runtime.test_zenoh_bus import open_bus
 
+from common.bus_conformance import closing_all, collect, wait_for
 from common.tcp_relay import TcpRelay
 from common.zenoh_bus import ZenohBus, ZenohBusError, run_router
 from common.zenoh_config import ZenohSettings, make_config

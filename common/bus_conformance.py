@@ -1,8 +1,25 @@
-"""The conformance suite every Bus implementation must pass (STYLE.md rule 3).
+"""The conformance suite every :class:`~common.bus.Bus` implementation must pass.
 
-Subclass :class:`BusConformance` and implement ``buses(n)``, a context manager
-yielding ``n`` connected buses. Delivery may be asynchronous: every check
-waits (bounded) for the expected state instead of assuming it.
+A new Bus is checked by subclassing :class:`BusConformance` in a pytest file and
+implementing ``buses(n)``: a context manager yielding ``n`` connected buses, closed on
+exit. pytest collects the inherited ``test_*`` methods::
+
+    # test_my_bus.py
+    import contextlib
+    from common.bus_conformance import BusConformance, closing_all
+    from mypkg.bus import MyNetwork
+
+    class TestMyBus(BusConformance):
+        @contextlib.contextmanager
+        def buses(self, n):
+            net = MyNetwork()
+            with closing_all([net.bus(f"n{i}") for i in range(n)]) as buses:
+                yield buses
+
+Override ``settle()`` if subscriptions take time to propagate. Without pytest,
+``check_bus(factory)`` runs every check (``factory(n)`` as ``buses(n)`` above).
+Delivery may be asynchronous: every check waits (bounded) for the expected state
+instead of assuming it. A failed check raises AssertionError; pytest is not imported.
 """
 
 from __future__ import annotations
@@ -11,12 +28,13 @@ import contextlib
 import time
 from collections.abc import Callable, Iterator
 
-from common.bus import Bus, Message
+from common.bus import Bus, Inbox, Message
 
 WAIT_S = 5.0
 
 
 def wait_for(cond: Callable[[], bool], timeout: float = WAIT_S) -> bool:
+    """Poll ``cond`` until it holds or ``timeout`` seconds passed; its last value."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if cond():
@@ -25,7 +43,8 @@ def wait_for(cond: Callable[[], bool], timeout: float = WAIT_S) -> bool:
     return cond()
 
 
-def collect(inbox, n: int, timeout: float = WAIT_S) -> list[Message]:
+def collect(inbox: Inbox, n: int, timeout: float = WAIT_S) -> list[Message]:
+    """Up to ``n`` messages from ``inbox``, waiting at most ``timeout`` seconds in all."""
     out: list[Message] = []
     deadline = time.monotonic() + timeout
     while len(out) < n and time.monotonic() < deadline:
@@ -116,9 +135,36 @@ class BusConformance:
 
 @contextlib.contextmanager
 def closing_all(buses: list[Bus]) -> Iterator[list[Bus]]:
+    """Yield ``buses``, then close each of them (errors on close are ignored)."""
     try:
         yield buses
     finally:
         for bus in buses:
             with contextlib.suppress(Exception):
                 bus.close()
+
+
+#: the checks, by method name: what :func:`check_bus` runs
+CHECKS = tuple(name for name in vars(BusConformance) if name.startswith("test_"))
+
+
+def check_bus(
+    factory: Callable[[int], contextlib.AbstractContextManager[list[Bus]]],
+    settle: Callable[[], None] | None = None,
+) -> None:
+    """Run every check on the buses ``factory(n)`` yields; AssertionError at the first failure.
+
+    ``settle`` (no argument) is called where :meth:`BusConformance.settle` would be.
+    """
+
+    class _Suite(BusConformance):
+        def buses(self, n: int) -> contextlib.AbstractContextManager[list[Bus]]:
+            return factory(n)
+
+        def settle(self) -> None:
+            if settle is not None:
+                settle()
+
+    suite = _Suite()
+    for name in CHECKS:
+        getattr(suite, name)()
