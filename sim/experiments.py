@@ -274,8 +274,8 @@ def summarise(rows: Sequence[dict], scenario: Scenario, c_max: float,
     ratios = bit_ratios(bits)
     methods = {}
     for lab in labels:
-        rc = (np.array([r["cost"] / r["c_max"] for r in per[lab]]) if "c_max" in rows[0]
-              else cost_ratios([r["cost"] for r in per[lab]], c_max))
+        c_maxes = [r["c_max"] for r in per[lab]] if "c_max" in rows[0] else c_max
+        rc = cost_ratios([r["cost"] for r in per[lab]], c_maxes)
         for r, c, b in zip(per[lab], rc, ratios[lab], strict=True):
             r["cost_ratio"], r["bits_ratio"] = float(c), float(b)
         r_cost, r_cost_ci = mean_ci95(rc)
@@ -289,7 +289,7 @@ def summarise(rows: Sequence[dict], scenario: Scenario, c_max: float,
             "bits_per_sensor": float(np.mean([r["bits_per_sensor"] for r in per[lab]])),
             "cost": float(np.mean([r["cost"] for r in per[lab]])),
         }
-    # c_max > 0 is checked by cost_ratios above (per episode: by _run_pairs)
+    # c_max > 0 is checked by cost_ratios above (per episode: also by _run_pairs)
     has_floor = c_opt is not None and math.isfinite(c_opt) and math.isfinite(c_max)
     return {
         "scenario": scenario.name, "n_sensors": scenario.n_sensors, "sims": len(per[labels[0]]),

@@ -30,11 +30,13 @@ def mean_ci95(values: Sequence[float]) -> tuple[float, float]:
     return float(x.mean()), float(half)
 
 
-def cost_ratios(costs: Sequence[float], c_max: float) -> np.ndarray:
-    """C(i) / C_max per episode, Eq. (time_ratio) before averaging."""
-    if not c_max > 0:
+def cost_ratios(costs: Sequence[float], c_max: float | Sequence[float]) -> np.ndarray:
+    """C(i) / C_max per episode, Eq. (time_ratio) before averaging. ``c_max`` is one number,
+    or one per episode (``--pairs random``: every episode has its own C_max(i))."""
+    c = np.asarray(c_max, dtype=float)
+    if not np.all(c > 0):
         raise ValueError(f"C_max must be positive, got {c_max}")
-    return np.asarray(costs, dtype=float) / c_max
+    return np.asarray(costs, dtype=float) / c
 
 
 def bits_reference(bits: Mapping[str, Sequence[float]]) -> str:
