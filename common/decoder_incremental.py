@@ -148,16 +148,12 @@ class IncrementalDecoder:
         again, as over the whole map), the rest copied from it.
         """
         if self._h is None:
-            self._h = bound_from_interval(*observe(self._lower, self._upper, self._cs.exact))
+            self._h = self.uncertainty_bound()
         h = self._h.copy()
         cells, lo, hi = member_bounds(candidate)  # distinct cells (an Abstraction's rule)
         exact = self._cs.exact[cells]
-        seen = ~np.isnan(exact)
-        pinned = np.clip(exact[seen], 0.0, 1.0)
-        lower, upper = self._lower[cells], self._upper[cells]  # copies (fancy indexing)
-        lower[seen] = upper[seen] = pinned
-        lower, upper = np.maximum(lower, lo), np.minimum(upper, hi)
-        lower[seen] = upper[seen] = pinned
+        lower, upper = observe(self._lower[cells], self._upper[cells], exact)
+        lower, upper = observe(np.maximum(lower, lo), np.minimum(upper, hi), exact)
         h[cells] = bound_from_interval(lower, upper)
         return h
 
