@@ -1,49 +1,9 @@
 """The Actor's Path Planner: vertex costs, Eq. (cell_cost), and the optimal path, Eq. (path).
 
-Graph
------
-Every cell of the ``(H, W)`` estimate ``xhat`` is a vertex. With
-``connectivity=4`` the Actor's action set is {UP, DOWN, LEFT, RIGHT}; with
-``connectivity=8`` the four diagonal moves are added. A diagonal move only
-pays the vertex cost of the cell it enters (the paper's vertex-cost model),
-so it may pass between two diagonal obstacles ("corner cutting").
-
-Cost of a path
---------------
-The cost of a path is the sum of ``c_eps`` over **all** its cells, the start
-(the Actor's current cell) and the goal included, a cell visited twice being
-counted twice (:func:`path_cost`). Dijkstra runs on directed edges whose
-weight is the cost of the cell entered; the start's cost is added once.
-
-Blocked cells
--------------
-Cells with ``xhat > eps`` (outside ``P_eps``) cost ``N (eps + a)``, so with
-``allow_blocked=True`` (the paper) every goal on the map is reachable. With
-``allow_blocked=False`` those cells are removed from the graph; every cell of
-the path, start and goal included, must then lie in ``P_eps``, and a goal
-that cannot be reached gives ``PlanResult(path=None, cost=inf,
-reachable=False)``.
-
-Observed obstacles (a deviation from the paper, on by default)
---------------------------------------------------------------
-Eq. (cell_cost) prices every cell outside ``P_eps`` alike, so when coarse
-abstractions make every route look blocked, a cell the Actor has *seen* to be
-an obstacle costs no more than one that merely decodes as blocked, and the
-Actor may walk into a real obstacle. ``observed_blocked`` (a boolean
-``(H, W)`` mask of cells observed exactly with ``x > eps``) puts those cells
-in a higher tier: they cost ``OBSERVED_TIER * N^2 (eps + a)``, more than any
-simple path that avoids them, so the planner crosses an observed obstacle
-only when no other route exists. With no mask the planner is the paper's.
-
-Tie-breaking (deterministic)
-----------------------------
-Path costs equal to within a relative ``TIE_RTOL`` count as equal. Among the
-minimum-cost paths the planner returns one with the fewest cells; among
-those, the one found by walking back from the goal and always stepping to the
-first admissible predecessor in the fixed order: the neighbour above
-(``row - 1``), below, left (``col - 1``), right, then (8-connected only)
-up-left, up-right, down-left, down-right. On an open map from (0, 0) to (2, 2) this gives
-(0,0) (0,1) (0,2) (1,2) (2,2): along the row first, then down the column.
+Dijkstra on the 4- or 8-connected grid of the estimate ``xhat`` (values in [0, 1]; costs in
+traversal-time units). The graph, blocked cells, the observed-obstacle tier (a deviation
+from the paper, ``docs/design.md``, "Planner") and the deterministic tie-breaking rule are
+documented in :func:`plan_path`.
 """
 
 from __future__ import annotations
@@ -135,12 +95,33 @@ def plan_path(
 ) -> PlanResult:
     """Eq. (path): the path from ``start`` to ``goal`` minimising the sum of ``c_eps``.
 
-    Dijkstra on the grid graph (see the module docstring for the graph, the
-    cost of a path, ``allow_blocked``, ``observed_blocked`` and the
-    tie-breaking rule). ``PlanResult.cost`` is always the Eq. (cell_cost) sum,
-    without the observed-obstacle tier. Raises :class:`PlannerError` (a
-    ``ValueError``) when ``start`` or ``goal`` is off the map, the mask does
-    not match the map or ``connectivity`` is not 4 or 8.
+    Graph: every cell of the ``(H, W)`` estimate ``xhat`` is a vertex; ``connectivity=4``
+    gives the moves {UP, DOWN, LEFT, RIGHT}, ``8`` adds the diagonals. A diagonal move
+    pays only the cost of the cell it enters (the paper's vertex-cost model), so it may
+    pass between two diagonal obstacles. Dijkstra runs on directed edges weighted by the
+    cost of the cell entered; the start's cost is added once, so the cost of a path is
+    the sum of ``c_eps`` over all its cells, start and goal included (:func:`path_cost`).
+
+    Blocked cells (``xhat > eps``) cost ``N (eps + a)``, so with ``allow_blocked=True``
+    (the paper) every goal is reachable. With ``allow_blocked=False`` they leave the
+    graph: every cell of the path, start and goal included, must lie in ``P_eps``, and an
+    unreachable goal gives ``PlanResult(path=None, cost=inf, reachable=False)``.
+
+    ``observed_blocked``, a boolean ``(H, W)`` mask of cells observed exactly with
+    ``x > eps``, raises those cells to ``OBSERVED_TIER * N^2 (eps + a)``, more than any
+    simple path that avoids them: an observed obstacle is crossed only when no other
+    route exists. With no mask the planner is the paper's. ``PlanResult.cost`` is always
+    the Eq. (cell_cost) sum, without the tier.
+
+    Ties (deterministic): costs equal to a relative ``TIE_RTOL`` are equal; among the
+    optimal paths the one with the fewest cells, and among those the one found by
+    walking back from the goal, always to the first admissible predecessor in the order
+    above (``row - 1``), below, left (``col - 1``), right, then (8-connected only)
+    up-left, up-right, down-left, down-right. On an open map from (0, 0) to (2, 2) this
+    gives (0,0) (0,1) (0,2) (1,2) (2,2): along the row first, then down the column.
+
+    Raises :class:`PlannerError` (a ``ValueError``) when ``start`` or ``goal`` is off
+    the map, the mask does not match the map or ``connectivity`` is not 4 or 8.
     """
     paper_cost = cost = cell_cost(xhat, a=a, eps=eps)
     shape = cost.shape

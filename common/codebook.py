@@ -1,21 +1,11 @@
 """Compression templates and the codebook Theta = {1, ..., K} (paper, "Preliminaries", Fig. 2).
 
-The paper's Fig. 2 (``fig:abstr_set``) has no image in the paper source; its text fixes
-only the 7 x 7 window, K = 10 and k = 7 for theta = 8 and 9. The other eight templates,
-and reading theta = 8 as the rows and 9 as the columns, are this project's choices.
-
-A :class:`Template` partitions (part of) an ``h x w`` window into compressed
-cells ``i in I^theta``. ``groups[i]`` lists the window-local row-major indices
-``q = r * w + c`` of the finest cells ``j in i`` (see :mod:`common.grid`);
-cells in no group are the paper's grey "no information" area. ``A^theta`` has
-``A_ij = 1 / N_i`` for ``j in i`` (``N_i = len(groups[i])``), else 0.
-
-Pictures: one letter per compressed cell, ``'.'`` = left out. Letters are
-given in group order (``A`` is compressed cell 0, ``B`` cell 1, ...; see
-``SYMBOLS``), so the group order, which is also the wire order of the codec,
-is the order in which groups first appear in a row-major scan.
-
-The default codebook (:func:`default_codebook`, the 7 x 7 Sensor window)::
+A :class:`Template` is one ``A^theta`` of Eq. (variance) on an odd-sided window; a
+:class:`Codebook` holds K of them on one window, theta 1-based; the TOML format is in
+:func:`load_codebook`. Which templates are the paper's and which are ours:
+``docs/design.md``, "Compression and the payload". The default codebook
+(:func:`default_codebook`, the 7 x 7 Sensor window), one letter per compressed cell in
+group order (``SYMBOLS``), ``'.'`` = left out (the tests read these pictures)::
 
     theta=1 full k=49   theta=2 centre5 k=25  theta=3 fovea k=17  theta=4 arms k=13
     ABCDEFG             .......               AABBBCC             AAAAABB
@@ -43,37 +33,6 @@ The default codebook (:func:`default_codebook`, the 7 x 7 Sensor window)::
     ABCDEFG             AAAAAAA
     ABCDEFG             AAAAAAA
     ABCDEFG             AAAAAAA
-
-1 full resolution; 2 the centre 5 x 5 at full resolution, the border left out
-(grey); 3 the centre 3 x 3 at full resolution, the outer ring in 8 blocks;
-4 the centre 3 x 3 at full resolution and four 10-cell pinwheel arms; 5 a
-3 x 3 grid of blocks (2, 3, 2 cells a side); 6 four 12-cell pinwheel quadrants
-around the centre cell; 7 concentric rings, outermost first; 8 the 7 rows and
-9 the 7 columns (k = 7, as the paper states); 10 the whole-window mean.
-
-TOML codebooks (:func:`load_codebook`)
---------------------------------------
-An optional top-level ``window = [h, w]`` and one ``[[template]]`` table per
-template, in theta order (the first is theta = 1). Each has a ``name`` and
-either a picture or explicit groups::
-
-    [[template]]
-    name = "rows"
-    grid = \"\"\"
-    AAAAAAA
-    ...
-    \"\"\"
-
-    [[template]]
-    name = "two cells"
-    height = 7
-    width = 7
-    groups = [[[0, 0], [0, 1]], [[3, 3]]]   # per compressed cell: [row, col] members
-
-In ``grid`` each non-blank line is a window row (spaces are ignored), any
-character other than ``'.'`` names a group, and groups are numbered in order of
-first appearance. Window sides must be odd (the window is centred on the
-sender), every template of a codebook has the same window, and names are unique.
 """
 
 from __future__ import annotations
@@ -105,9 +64,13 @@ SYMBOLS = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789!$%&*+-
 class Template:
     """A compression template theta on an ``height x width`` window (A^theta of Eq. (variance)).
 
-    ``groups[i]``: window-local row-major indices of the members of compressed
-    cell ``i`` (stored sorted). Derived, read-only: ``members`` (all member
-    indices in group order), ``member_group`` (the group of each), ``sizes`` (N_i).
+    It partitions (part of) the window into compressed cells ``i in I^theta``.
+    ``groups[i]``: window-local row-major indices ``q = r * width + c`` (see
+    :mod:`common.grid`) of the finest cells ``j in i`` (stored sorted); cells in no group
+    are the paper's grey "no information" area. ``A^theta`` has ``A_ij = 1 / N_i`` for
+    ``j in i`` (``N_i = len(groups[i])``), else 0. The group order is the codec's wire
+    order. Derived, read-only: ``members`` (all member indices in group order),
+    ``member_group`` (the group of each), ``sizes`` (N_i).
     """
 
     name: str
@@ -270,7 +233,13 @@ class Codebook:
 
 
 def template_from_grid(name: str, grid: str, *, window: tuple[int, int] | None = None) -> Template:
-    """Template from a picture (see the module docstring); ``window`` checks the size."""
+    """Template from a picture; ``window`` checks the size.
+
+    Each non-blank line of ``grid`` is a window row (spaces are ignored), ``'.'`` is a cell
+    left out and any other character names a group. Groups are numbered in order of first
+    appearance in a row-major scan (in :meth:`Template.picture`, ``A`` is compressed cell 0,
+    ``B`` cell 1, ...; see ``SYMBOLS``), so that is also their wire order.
+    """
     where = f"template {name!r}"
     if not isinstance(grid, str):
         raise CodebookError(f"{where}: grid must be a string, got {type(grid).__name__}")
@@ -341,7 +310,15 @@ _DEFAULT_GRIDS: tuple[tuple[str, str], ...] = (
 
 
 def default_codebook() -> Codebook:
-    """The 10 templates on the 7 x 7 Sensor window drawn in the module docstring."""
+    """The 10 templates on the 7 x 7 Sensor window, drawn in the module docstring:
+
+    1 full resolution; 2 the centre 5 x 5 at full resolution, the border left out
+    (grey); 3 the centre 3 x 3 at full resolution, the outer ring in 8 blocks;
+    4 the centre 3 x 3 at full resolution and four 10-cell pinwheel arms; 5 a
+    3 x 3 grid of blocks (2, 3, 2 cells a side); 6 four 12-cell pinwheel quadrants
+    around the centre cell; 7 concentric rings, outermost first; 8 the 7 rows and
+    9 the 7 columns (k = 7, as the paper states); 10 the whole-window mean.
+    """
     templates = tuple(
         template_from_grid(name, grid.replace(" ", "\n"), window=(7, 7))
         for name, grid in _DEFAULT_GRIDS
@@ -361,7 +338,28 @@ __all__ = [
 
 
 def load_codebook(path: str | Path) -> Codebook:
-    """Read a codebook from a TOML file (format in the module docstring)."""
+    """Read a codebook from a TOML file; CodebookError names the file, template and fault.
+
+    An optional top-level ``window = [h, w]`` and one ``[[template]]`` table per
+    template, in theta order (the first is theta = 1). Each has a ``name`` and
+    either a picture (``grid``, read by :func:`template_from_grid`) or explicit groups::
+
+        [[template]]
+        name = "rows"
+        grid = \"\"\"
+        AAAAAAA
+        ...
+        \"\"\"
+
+        [[template]]
+        name = "two cells"
+        height = 7
+        width = 7
+        groups = [[[0, 0], [0, 1]], [[3, 3]]]   # per compressed cell: [row, col] members
+
+    Window sides must be odd (the window is centred on the sender), every template of a
+    codebook has the same window, and names are unique.
+    """
     from common.codebook_toml import load_codebook_file
 
     return load_codebook_file(path)

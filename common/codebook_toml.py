@@ -1,4 +1,4 @@
-"""Custom codebooks from TOML files (format: see :mod:`common.codebook`).
+"""Custom codebooks from TOML files (format: :func:`common.codebook.load_codebook`).
 
 Every fault raises :class:`common.codebook.CodebookError` naming the file,
 the template and what is wrong.
@@ -24,7 +24,7 @@ _TEMPLATE_KEYS = {"name", "grid", "height", "width", "groups"}
 
 
 def load_codebook_file(path: str | Path) -> Codebook:
-    """Read a codebook from a TOML file (format in the module docstring)."""
+    """Read a codebook from a TOML file (format: :func:`common.codebook.load_codebook`)."""
     path = Path(path)
     data = read_toml(path, CodebookError)
     return codebook_from_mapping(data, source=str(path))
