@@ -1,48 +1,10 @@
 """The Zenoh implementation of :class:`common.bus.Bus` (eclipse-zenoh 1.10).
 
-Choices (measured on this machine with zenoh 1.10.2 over TCP loopback):
-
-* ``publish`` is ``session.put`` with zenoh's default priority (DATA), not
-  express, and congestion control DROP unless ``congestion="block"``. DROP
-  never stalls a node: under back-pressure zenoh drops silently (the link model
-  and the round protocol absorb a missing payload). BLOCK may block ``put``
-  (up to 5 s, then zenoh closes the transport).
-  Express or a non-default priority bought no useful latency (median
-  0.05-0.3 ms either way on loopback) and cost bytes: express +2 B, a
-  non-default priority +4 B per message. Both stay available as options.
-* Wire cost: a put over TCP costs payload + :func:`framing_bytes` (2 B batch
-  length, 1 B frame header, the sequence number varint, 1 B push header, the
-  key, 1 B put header, the payload length varint). Measured: 160 B on ``s/1``
-  is 175 B inside TCP, i.e. 15 B of framing (13 B with
-  ``sn_resolution="16bit"``, 12 B with ``"8bit"``) when the receiver subscribes
-  ``s/*``. Zenoh sends the literal prefix of the receiver's subscription as a
-  numeric id: subscribing ``s/1`` exactly gives 12 B, ``s/*`` 15 B, ``**``
-  16 B (the whole key), and ``sensor/*`` with key ``sensor/1`` also 15 B.
-* Liveliness: one liveliness subscriber on ``**`` with ``history=True`` is
-  declared when the bus opens, so :meth:`alive` is a local set lookup. Zenoh
-  merges tokens with the same key (the DELETE comes when the last holder is
-  gone). A SIGKILLed peer is gone in milliseconds; a frozen one after the lease
-  *it* announces (``transport/link/tx/lease``).
-* ``flush`` is a real round trip: every ZenohBus declares a queryable on
-  ``_f/<zid>``; ``flush`` queries ``_f/*`` (target ALL) on the same priority as
-  the data. Zenoh keeps each priority FIFO on every link and a peer processes a
-  link's messages in order, so a completed query means every peer that
-  answered has already run its subscriber callbacks for everything this bus
-  published before (messages DROPped at ``put`` time excepted). ``close``
-  flushes first (bounded by ``close_flush_s``) because ``session.close()``
-  discards whatever is still queued.
-* Callbacks are *direct* (``handlers.Callback(..., indirect=False)``): they run
-  on zenoh's receiving thread, in arrival order, and only append to a deque or
-  a set. zenoh-python's default runs each callback in its own non-daemon Python
-  thread: ordering between a subscriber and the flush queryable is then lost,
-  and a bus left open hangs the interpreter at exit (measured; with direct
-  callbacks it does not).
-* ``close`` undeclares everything, then closes the session; idempotent. Buses
-  still open at interpreter exit are closed, flush included, by a hook that runs
-  before Python joins its non-daemon threads (``threading._register_atexit``;
-  a plain ``atexit`` hook would run after that join).
-* Never ``fork()`` after a session exists: start other nodes with
-  ``subprocess`` or multiprocessing's ``spawn``.
+``publish`` never stalls by default (congestion control DROP: under back-pressure zenoh
+drops silently); ``flush`` is a real round trip to every reachable bus; ``close`` is
+idempotent and also runs by itself at interpreter exit. Never ``fork()`` after a session
+exists: start other nodes with ``subprocess`` or multiprocessing's ``spawn``. The choices
+and the wire cost of a put: ``docs/runtime.md``, "The Zenoh bus".
 """
 
 from __future__ import annotations
@@ -85,7 +47,8 @@ def framing_bytes(key: str, payload_len: int, *, sn_resolution: str = "32bit") -
     sequence number varint + push header (1) + key (scope 1 + length varint +
     chars) + put header (1) + payload length varint. Zenoh sends the literal
     prefix of the receiver's subscription as an id, so the key often costs less
-    (module notes); batching several messages shares the first three terms.
+    (``docs/runtime.md``, "The Zenoh bus"); batching several messages shares the first
+    three terms.
     Express adds 2, a non-default priority 4.
     """
     key_bytes = 1 + _varint_len(len(key)) + len(key.encode())
@@ -99,7 +62,8 @@ def _zerr(err: BaseException) -> str:
 class ZenohBus(Bus):
     """One node on a Zenoh network (peer mode unless the config says otherwise).
 
-    ``config`` comes from :func:`common.zenoh_config.make_config`. Counters:
+    ``config`` comes from :func:`common.zenoh_config.make_config`; ``express`` and a
+    non-default ``priority`` are options that cost bytes (:func:`framing_bytes`). Counters:
     ``sent_messages``/``sent_payload_bytes``/``sent_framing_bytes`` per key
     (framing is the :func:`framing_bytes` bound), ``received`` messages per
     key, ``last_flush_acks`` the names of the buses that answered the last flush.
@@ -160,7 +124,13 @@ class ZenohBus(Bus):
 
     # ----------------------------------------------------------- Bus API
     def publish(self, key: str, payload: bytes) -> None:
-        """``session.put`` (DROP by default, see the module notes); raises once closed."""
+        """``session.put``; raises once closed.
+
+        Zenoh's default priority (DATA), not express unless asked, and congestion control
+        DROP unless ``congestion="block"``. DROP never stalls a node: under back-pressure
+        zenoh drops silently (the link model and the round protocol absorb a missing
+        payload). BLOCK may block ``put`` (up to 5 s, then zenoh closes the transport).
+        """
         self._check_open()
         _check_concrete(key, "put on")
         try:
@@ -199,7 +169,12 @@ class ZenohBus(Bus):
         self._declare_checked(key, lambda: self.session.liveliness().declare_token(key))
 
     def alive(self, key_expr: str) -> set[str]:
-        """Live token keys matching ``key_expr``, from the local liveliness view (no round trip)."""
+        """Live token keys matching ``key_expr``, from the local liveliness view (no round trip).
+
+        The view is one liveliness subscriber on ``**`` with ``history=True``, declared when
+        the bus opens. Zenoh merges tokens with the same key: the DELETE comes when the last
+        holder is gone.
+        """
         with self._lock:
             return {k for k in self._alive if key_matches(key_expr, k)}
 
@@ -213,6 +188,11 @@ class ZenohBus(Bus):
         priority, above the query's): after ``subscribe()``, a ``flush()`` on
         the *subscribing* bus means publishers will route to it. A bus not yet
         connected is not covered, and an empty network gives a vacuous True.
+
+        Every ZenohBus declares a queryable on ``_f/<zid>``; this queries ``_f/*`` (target
+        ALL) on the data's priority. Zenoh keeps each priority FIFO on every link and a
+        peer processes a link's messages in order, so a reply comes after that peer's
+        subscriber callbacks for everything published before.
         """
         self._check_open()
         acks: set[str] = set()
@@ -238,7 +218,13 @@ class ZenohBus(Bus):
         return complete
 
     def close(self) -> None:
-        """Flush (bounded by ``close_flush_s``), undeclare everything, close the session."""
+        """Flush (bounded by ``close_flush_s``), undeclare everything, close the session.
+
+        Idempotent. The flush comes first because ``session.close()`` discards whatever is
+        still queued. Buses still open at interpreter exit are closed, flush included, by a
+        hook that runs before Python joins its non-daemon threads
+        (``threading._register_atexit``; a plain ``atexit`` hook would run after that join).
+        """
         with self._close_lock:  # not self._lock: zenoh callbacks take that one during the flush
             if self._closed:
                 return
@@ -325,6 +311,9 @@ def _direct(callback: Any) -> zenoh.handlers.Callback:
     Samples and flush queries from one link then reach their callbacks in the
     order they were sent, which is what makes :meth:`ZenohBus.flush` mean
     "delivered into the inbox". The callbacks only append to a deque or a set.
+    zenoh-python's default (``indirect=True``) runs each callback in its own non-daemon
+    Python thread: the order between a subscriber and the flush queryable is then lost,
+    and a bus left open hangs the interpreter at exit.
     """
     return zenoh.handlers.Callback(callback, indirect=False)
 
