@@ -1,46 +1,11 @@
 """The decoder, Eq. (decod_paper): ``xhat = argmin ||x - 1/2||^2`` over the received sets.
 
 The feasible set is the intersection of every received abstraction's set
-Eq. (constraints_abstraction), the exact observations ``x_j = o_j`` and the box
-``0 <= x <= 1``. Per compressed cell ``i`` (members ``j in i``, size ``N_i``):
-
-* exact mode (``mean_tol == var_tol == 0``): ``A_i x = o_i`` and
-  ``(1/N_i) sum_j (x_j - o_i)^2 <= V_i`` (the centred form of the paper's
-  ``x^T diag(A_i) x <= o_i^2 + V_i``, equivalent given the equality);
-* quantised: ``|A_i x - o_i| <= mean_tol`` and ``(1/N_i) ||x_i - m_i 1||^2 <= V_i + var_tol``
-  with ``m_i = A_i x`` (a second-order cone; the true map always satisfies it);
-* ``variance is None``: only the mean constraint.
-
-Map values are in [0, 1], variances in value units squared. The solve exploits
-the structure:
-
-1. cells in no constraint stay 1/2; exactly observed cells are fixed; a compressed cell
-   received twice with the same members and values counts once
-   (:func:`common.decoder_deduce.drop_duplicates`);
-2. exact deductions (:mod:`common.decoder_deduce`) to a fixpoint: an exact group with
-   ``V_i <= ZERO_VARIANCE`` is constant ``o_i``; an exact group with one free cell left
-   fixes it; a quantised group with one free cell left becomes a box bound on that cell;
-   contradictions (a cell pinned to two values, a fully fixed group off its mean or over
-   its variance, a value outside [0, 1]) beyond ``INFEAS_TOL`` are reported as infeasible;
-3. the rest splits into connected components (compressed cells sharing free cells;
-   :mod:`common.decoder_components`);
-4. fast path, for components with only exact means: the minimum-norm projection of
-   1/2 onto the mean equalities (:func:`common.projection.project_affine`), *certified*
-   when the box and every variance cone hold at it (the KKT conditions with zero
-   multipliers on them, checked by :func:`common.projection.kkt_residuals` to
-   ``CERT_TOL``); then, for those it does not certify, the active-set Newton method from
-   what the projection violates (:func:`common.projection_newton.active_set_newton`),
-   certified the same way;
-5. what remains (components with quantised means, and uncertified ones) goes to Clarabel
-   through :func:`common.projection_clarabel.solve_ball_projection_lazily`: cones are added as the
-   answer violates them, so only the binding ones reach the solver, and in components
-   with quantised means interchangeable cells (:func:`common.projection_clarabel.symmetry_classes`)
-   share one unknown. Tolerances
-   ``CLARABEL_SETTINGS`` (1e-10, see there).
-
-Infeasible input gives ``DecodeStatus.INFEASIBLE`` with messages naming the
-abstractions or component, never an exception. The encoder's growing, cached form
-is :class:`common.decoder_incremental.IncrementalDecoder`.
+Eq. (constraints_abstraction), exact or quantised, the exact observations and the box
+``0 <= x <= 1`` (map values in [0, 1], variances in value units squared). Infeasible data
+give ``DecodeStatus.INFEASIBLE``, never an exception; the steps of the solve are listed in
+:func:`decode`. The encoder's growing, cached form is
+:class:`common.decoder_incremental.IncrementalDecoder`.
 """
 
 from __future__ import annotations
@@ -299,5 +264,42 @@ def _solve(
 
 
 def decode(cs: ConstraintSet) -> DecodeResult:
-    """Eq. (decod_paper) over ``cs`` (every abstraction, the exact observations, the box)."""
+    """Eq. (decod_paper) over ``cs`` (every abstraction, the exact observations, the box).
+
+    Per compressed cell ``i`` (members ``j in i``, size ``N_i``): exact mode
+    (``mean_tol == var_tol == 0``) ``A_i x = o_i`` and ``(1/N_i) sum_j (x_j - o_i)^2 <= V_i``
+    (the centred form of the paper's ``x^T diag(A_i) x <= o_i^2 + V_i``, equivalent given
+    the equality); quantised ``|A_i x - o_i| <= mean_tol`` and
+    ``(1/N_i) ||x_i - m_i 1||^2 <= V_i + var_tol`` with ``m_i = A_i x`` (a second-order
+    cone the true map always satisfies); ``variance is None``: the mean constraint only.
+    The solve:
+
+    1. cells in no constraint stay 1/2; exactly observed cells are fixed; a quantised
+       compressed cell received twice with the same members and values counts once
+       (:func:`common.decoder_deduce.drop_duplicates`; exact ones are kept);
+    2. exact deductions (:mod:`common.decoder_deduce`) to a fixpoint: an exact group with
+       ``V_i <= ZERO_VARIANCE`` is constant ``o_i``; an exact group with one free cell left
+       fixes it; contradictions (a cell pinned to two values, a fully fixed group off its
+       mean or over its variance, a value outside [0, 1]) beyond ``INFEAS_TOL`` are
+       infeasible;
+    3. the rest splits into connected components (compressed cells sharing free cells;
+       :func:`common.decoder_components.assemble`, where a quantised group with one free
+       cell left becomes a box bound on that cell);
+    4. components with only exact means: the minimum-norm projection of 1/2 onto the mean
+       equalities (:func:`common.projection.project_affine`), *certified* when the box and
+       every variance cone hold at it (the KKT conditions with zero multipliers on them,
+       :func:`common.projection.kkt_residuals` to ``CERT_TOL``); those it does not certify
+       go to the active-set Newton method from what the projection violates
+       (:func:`common.projection_newton.active_set_newton`), certified the same way;
+    5. the rest (quantised means, uncertified) goes to Clarabel through
+       :func:`common.projection_clarabel.solve_ball_projection_lazily`: cones are added as
+       the answer violates them, so only the binding ones reach the solver, and with
+       quantised means interchangeable cells
+       (:func:`common.projection_clarabel.symmetry_classes`) share one unknown; tolerances
+       ``CLARABEL_SETTINGS`` (1e-10).
+
+    Infeasible data give ``DecodeStatus.INFEASIBLE`` with messages naming the abstractions
+    or component, never an exception; malformed input (NaN or negative data, an infinite
+    exact observation) raises :class:`DecodeError`.
+    """
     return _solve(table(cs.abstractions), cs.exact, None)[0]

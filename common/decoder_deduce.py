@@ -1,10 +1,10 @@
-"""The decoder's input table and its exact deductions (steps 1-2 of :mod:`common.decoder`).
+"""The decoder's input table and its exact deductions (steps 1-2 of :func:`common.decoder.decode`).
 
 The compressed cells of many abstractions are concatenated into one :class:`Table`
 (one row per compressed cell ``i``: members, ``N_i``, ``o_i``, ``V_i``, tolerances, and
 which abstraction it came from), validated (:class:`DecodeError` for NaN or negative
-data) and freed of exact duplicates (:func:`drop_duplicates`: a compressed cell sent
-twice with the same members and the same values is one constraint). The deductions
+data) and freed of exact duplicates (:func:`drop_duplicates`: a quantised compressed cell
+sent twice with the same members and the same values is one constraint). The deductions
 fix what the data pin: an exact group with ``V_i <= ZERO_VARIANCE`` is constant ``o_i``;
 an exact group with one free cell left fixes it; contradictions beyond ``INFEAS_TOL``
 become messages. Map values in [0, 1], variances in value units squared.
