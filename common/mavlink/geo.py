@@ -1,38 +1,11 @@
 """The one mapping between grid cells, local NED metres and latitude/longitude.
 
-Convention (the same one :mod:`common.grid` uses for cells)
-------------------------------------------------------------
-* A cell is ``(row, col)``; ``row`` grows southwards, ``col`` grows eastwards.
-* Local NED is the vehicle's frame: origin at the *centre* of the home cell,
-  on the ground; ``north`` and ``east`` in metres, ``down`` positive downwards
-  (so altitude above home is ``-down``).
-* The centre of cell ``(row, col)`` is at::
-
-      north_m = -(row - home_row) * cell_size_m
-      east_m  =  (col - home_col) * cell_size_m
-
-* A NED point belongs to the cell whose square (side ``cell_size_m``, centred
-  on the cell centre) contains it; on a shared edge the point goes to the
-  cell with the larger ``row`` / larger ``col`` (half-open squares).
-* Latitude/longitude use a flat-earth (equirectangular) approximation around
-  home on a sphere of radius :data:`EARTH_RADIUS_M` (the WGS-84 equatorial
-  radius): ``lat = home_lat + deg(north / R)``,
-  ``lon = home_lon + deg(east / (R cos(home_lat)))``. Over a 64 x 64 map of
-  5 m cells the approximation error is far below a millimetre of the
-  mapping's own inverse, which is all that matters here: every conversion in
-  tde goes through this module, in both directions.
-
-The geofence is the map edge: a horizontal NED point is inside when its cell
-is on the map (:meth:`GeoFrame.contains_ned`).
-
-Bounds. The map spans at most :data:`MAX_MAP_EXTENT_M` (100 km) along each axis
-(a flat-earth frame is no good beyond that, and it keeps every latitude and
-longitude of the map inside MAVLink's int32 degE7 fields even at 80 degrees of
-latitude), and the home altitude lies in [:data:`MIN_HOME_ALT_AMSL_M`,
-:data:`MAX_HOME_ALT_AMSL_M`] (the Dead Sea shore, -430 m, to above Everest; it
-keeps the int32 millimetre altitudes of GLOBAL_POSITION_INT far from overflow).
-
-Pure: no I/O, no transport imports.
+Cells as in :mod:`common.grid` (``row`` southwards, ``col`` eastwards); local NED in metres
+from the centre of the home cell, on the ground (altitude above home is ``-down``);
+latitude/longitude in degrees, flat-earth around home. Every conversion in tde goes
+through :class:`GeoFrame`, in both directions; the convention and its bounds are in
+``docs/vehicle.md``, "Grid cells, local NED, latitude/longitude". Pure: no I/O, no
+transport imports.
 """
 
 from __future__ import annotations
@@ -64,12 +37,15 @@ class GeoError(TdeError, ValueError):
 
 @dataclass(frozen=True, kw_only=True)
 class GeoFrame:
-    """Where the grid map lies on the Earth (see the module docstring for the convention).
+    """Where the grid map lies on the Earth.
 
     ``map_shape`` is ``(height, width)`` in cells, ``home_cell`` is ``(row, col)``,
     ``cell_size_m`` is the side of a cell in metres, ``home_lat_deg`` and
     ``home_lon_deg`` are the home cell centre in degrees, ``home_alt_amsl_m`` is
-    the ground altitude at home above mean sea level, in metres.
+    the ground altitude at home above mean sea level, in metres. :class:`GeoError`
+    unless the map spans at most :data:`MAX_MAP_EXTENT_M` along each axis, the home
+    latitude lies in [-80, 80] degrees and the home altitude in
+    [:data:`MIN_HOME_ALT_AMSL_M`, :data:`MAX_HOME_ALT_AMSL_M`].
     """
 
     map_shape: tuple[int, int] = (64, 64)
@@ -110,7 +86,11 @@ class GeoFrame:
 
     # -- cells <-> local NED --------------------------------------------------
     def cell_to_ned(self, cell: Cell) -> tuple[float, float]:
-        """Centre of ``cell`` as ``(north_m, east_m)`` (the cell need not be on the map)."""
+        """Centre of ``cell`` as ``(north_m, east_m)`` (the cell need not be on the map).
+
+        ``north_m = -(row - home_row) * cell_size_m``, ``east_m = (col - home_col) *
+        cell_size_m``.
+        """
         row, col = cell
         return (
             -(row - self.home_cell[0]) * self.cell_size_m,
@@ -118,7 +98,11 @@ class GeoFrame:
         )
 
     def ned_to_cell(self, north_m: float, east_m: float) -> Cell:
-        """The cell whose square contains ``(north_m, east_m)`` (possibly off the map)."""
+        """The cell whose square contains ``(north_m, east_m)`` (possibly off the map).
+
+        Squares of side ``cell_size_m`` centred on the cell centres, half-open: a point on
+        a shared edge goes to the cell with the larger ``row`` / larger ``col``.
+        """
         row = self.home_cell[0] + math.floor(-north_m / self.cell_size_m + 0.5)
         col = self.home_cell[1] + math.floor(east_m / self.cell_size_m + 0.5)
         return int(row), int(col)
@@ -127,14 +111,19 @@ class GeoFrame:
         return 0 <= cell[0] < self.map_shape[0] and 0 <= cell[1] < self.map_shape[1]
 
     def contains_ned(self, north_m: float, east_m: float) -> bool:
-        """Geofence test: True when the point lies over the map (NaN or inf: False)."""
+        """Geofence test (the geofence is the map edge): True when the point's cell is on the
+        map (NaN or inf: False)."""
         if not (math.isfinite(north_m) and math.isfinite(east_m)):
             return False
         return self.contains_cell(self.ned_to_cell(north_m, east_m))
 
     # -- local NED <-> latitude / longitude ----------------------------------
     def ned_to_latlon(self, north_m: float, east_m: float) -> tuple[float, float]:
-        """Equirectangular: ``(lat_deg, lon_deg)`` of a local NED point."""
+        """Equirectangular: ``(lat_deg, lon_deg)`` of a local NED point.
+
+        ``lat = home_lat + deg(north / R)``, ``lon = home_lon + deg(east / (R cos(home_lat)))``
+        on a sphere of radius :data:`EARTH_RADIUS_M` (the WGS-84 equatorial radius).
+        """
         lat = self.home_lat_deg + math.degrees(north_m / EARTH_RADIUS_M)
         lon = self.home_lon_deg + math.degrees(east_m / (EARTH_RADIUS_M * self._cos_lat))
         return lat, lon
