@@ -1,38 +1,12 @@
-"""The Sensor Action Selector (Algorithm 1 alg:sensor_action_selector, Eq. (reward_MDP),
-Eq. (value_function)).
+"""The Sensor Action Selector: Algorithm 1 (alg:sensor_action_selector), Eq. (reward_MDP),
+Eq. (value_function).
 
-Per Sensor ``s`` an MDP ``<L^s, U^s, R~^s, gamma, p>`` is solved at every step. A
-Sensor moves ``speed`` cells per round (``Params.sensor_speed``; 1 in the paper,
-"traversing one cell per timestep"):
-
-* **States** ``States(p, l)``: the Sensor positions ``p + speed (i, j)`` with
-  Chebyshev ``|i|, |j| <= l`` (``l`` counts moves; the ``(2l+1) x (2l+1)``
-  lattice, a plain square of cells when ``speed = 1``), keeping only *valid*
-  positions, those whose ``view x view`` window fits on the map. Sensors fly
-  over obstacles, so map values never exclude a state. States are listed in
-  row-major order.
-* **Actions** :class:`SensorAction`: STAY, UP (row - speed), DOWN (row + speed),
-  LEFT (col - speed), RIGHT (col + speed); moves are deterministic. A move that
-  would leave the neighbourhood or the valid area keeps the Sensor in place:
-  the neighbourhood's edge and the map's edge behave the same
-  (:func:`apply_sensor_move` is the one rule every caller uses for real moves).
-* **Reward** Eq. (reward_MDP): ``R~(L) = sum of R_t over the view window of L``
-  (:func:`view_rewards`, a 2-D cumulative sum over all centres at once).
-* **Overlapping** (line 8): Sensors are processed in the order given (callers
-  pass them by increasing sensor id); a state that lies in an earlier Sensor's
-  neighbourhood *region*, the cells within Chebyshev distance ``l speed`` of
-  that Sensor's position, gets zero reward. With ``speed = 1`` the region's
-  valid cells are exactly that Sensor's states (the paper's "states already
-  considered"); with ``speed > 1`` two lattices need not share a cell, and the
-  region keeps a later Sensor out of the area an earlier one covers.
-* **Value iteration** Eq. (value_function): ``V <- R~ + gamma max_a V(next(s, a))``
-  from ``V = 0`` until the sup-norm of the update is below ``tol``.
-* **Action**: ``argmax_a V(next(s0, a))`` at the current state ``s0``; values
-  within ``tol`` of the best count as tied, and ties go to the first action in
-  the fixed order STAY, UP, DOWN, LEFT, RIGHT.
-* **Greedy** variant (paper, end of Sensor Action Selector): the action with
-  the largest immediate reward ``R~(next(s0, a))``, with the same Overlapping
-  rule, the same edge rule and the same tie order and tolerance.
+Per Sensor, at every step, an MDP ``<L^s, U^s, R~^s, gamma, p>`` on the lattice of valid
+cells ``l`` moves of ``speed`` cells around it, solved by value iteration (or, ``greedy``,
+the best immediate reward). A move that leaves the neighbourhood or the valid area is a
+STAY (:func:`apply_sensor_move`, the one rule every caller uses); ties within ``tol`` go
+to STAY, UP, DOWN, LEFT, RIGHT in that order; an earlier Sensor's region gives later ones
+zero reward (Overlapping). The rules and why: ``docs/design.md``, "Sensor action selector".
 """
 
 from __future__ import annotations
@@ -120,7 +94,8 @@ def neighbourhood_states(position: Cell, ell: int, shape: tuple[int, int], view:
     Returns an ``(n, 2)`` int64 array of ``(row, col)`` in row-major order; it
     contains ``position`` itself when that is valid (an invalid ``position``
     is rejected by :func:`select_sensor_actions`). With ``speed = 1``: the valid
-    cells within Chebyshev distance ``ell``.
+    cells within Chebyshev distance ``ell``. Sensors fly over obstacles, so map values
+    never exclude a state.
     """
     r0, c0 = int(position[0]), int(position[1])
     half = view // 2
@@ -238,8 +213,12 @@ def select_sensor_actions(
     ``R`` is the ``(H, W)`` task-driven reward R_t of Eq. (reward). A move goes
     ``speed`` cells. Overlapping: the neighbourhood regions of Sensors earlier in
     ``positions`` (cells within Chebyshev ``ell speed``) get zero reward for later
-    ones (pass Sensors by increasing id). ``greedy=True`` picks the largest
-    immediate reward instead of solving the MDP (module docstring).
+    ones (pass Sensors by increasing id). The action is ``argmax_a V(next(s0, a))`` at
+    the Sensor's state ``s0``; values within ``tol`` of the best (rewards scaled first,
+    :func:`_normalised`) tie, and ties go to the first action in the order STAY, UP,
+    DOWN, LEFT, RIGHT. ``greedy=True`` (the paper's Greedy) scores the immediate reward
+    ``R~(next(s0, a))`` instead of ``V``, with the same Overlapping, edge rule, tie order
+    and tolerance.
     """
     if not (isinstance(ell, int | np.integer) and not isinstance(ell, bool) and ell >= 0):
         raise ActionSelectorError(f"neighbourhood radius ell must be an integer >= 0, got {ell!r}")
