@@ -1,35 +1,10 @@
 """Bit-exact codec of an abstraction triplet ``(o, V, theta)`` and position, Eq. (bit_abstr).
 
-Payload = an 8-byte header (counted apart from the paper's bits) + the body.
-
-Header, big-endian (``HEADER_BYTES`` = 8)::
-
-    byte 0     format version, u8 (= FORMAT_VERSION = 1)
-    byte 1     sensor id, u8
-    bytes 2-3  time step t, u16
-    bytes 4-5  position row, u16
-    bytes 6-7  position col, u16
-
-Body, a bit string written most significant bit first (bit 7 of each byte
-first), ``b = n_m / 2`` bits per value::
-
-    n_a bits   theta - 1 (theta is 1-based, so theta = 1 is all zeros)
-    per compressed cell i = 0 .. k-1, in group order:
-      b bits   mean code   round(o_i / step_m), step_m = 1 / (2**b - 1)    (o_i on [0, 1])
-      b bits   variance code round(V_i / step_v), step_v = (1/4) / (2**b - 1)  (V_i on [0, 1/4])
-               (left out when the variance is not transmitted)
-    zero bits  padding to a whole byte, only at the very end
-
-so the body has ``body_bits(k) = n_a + k n_m`` bits (``n_a + k n_m / 2``
-without the variance), n^theta of Eq. (bit_abstr), and a payload is exactly
-``HEADER_BYTES + ceil(body_bits(k) / 8)`` bytes. Values are clamped to their
-range and rounded to the nearest level; the decoded value is within half a
-step (``Quantiser.tolerance``) of the sent one.
-
-``decode_message`` treats its bytes as untrusted: any fault (truncated, extra
-bytes, non-zero padding, unknown version, theta not in the codebook, position
-off the map or whose window does not fit) raises :class:`CodecError`, never
-another exception.
+A payload is an 8-byte header (version, sensor id, round, row, col; counted apart from the
+paper's bits) and a body of exactly ``n_a + k n_m`` bits (``n_a + k n_m / 2`` without the
+variance), n^theta of Eq. (bit_abstr), zero-padded to whole bytes; the layout is in
+:func:`encode_message`. :func:`decode_message` treats its bytes as untrusted: any fault
+raises :class:`CodecError`, never another exception.
 """
 
 from __future__ import annotations
@@ -159,10 +134,31 @@ def _from_bits(bits: np.ndarray, width: int) -> np.ndarray:
 
 
 def encode_message(msg: SensorMessage, codebook: Codebook, fmt: PayloadFormat) -> bytes:
-    """Payload bytes of ``msg`` (layout in the module docstring); quantises mean and variance.
+    """Payload bytes of ``msg``; quantises mean and variance.
 
     ``msg.variance`` is required when ``fmt.transmit_variance`` and ignored
-    otherwise. CodecError names the field that cannot be encoded.
+    otherwise. CodecError names the field that cannot be encoded. Header, big-endian
+    (``HEADER_BYTES`` = 8)::
+
+        byte 0     format version, u8 (= FORMAT_VERSION = 1)
+        byte 1     sensor id, u8
+        bytes 2-3  time step t, u16
+        bytes 4-5  position row, u16
+        bytes 6-7  position col, u16
+
+    Body, a bit string written most significant bit first (bit 7 of each byte first),
+    ``b = n_m / 2`` bits per value::
+
+        n_a bits   theta - 1 (theta is 1-based, so theta = 1 is all zeros)
+        per compressed cell i = 0 .. k-1, in group order:
+          b bits   mean code   round(o_i / step_m), step_m = 1 / (2**b - 1)   (o_i on [0, 1])
+          b bits   variance code round(V_i / step_v), step_v = (1/4) / (2**b - 1)
+                   (V_i on [0, 1/4]; left out when the variance is not transmitted)
+        zero bits  padding to a whole byte, only at the very end
+
+    so a payload is exactly ``HEADER_BYTES + ceil(body_bits(k) / 8)`` bytes. Values are
+    clamped to their range and rounded to the nearest level; the decoded value is within
+    half a step (``Quantiser.tolerance``) of the sent one.
     """
     fmt.check_codebook(codebook)
     header = _pack_header(msg)
@@ -215,8 +211,10 @@ def decode_message(
 ) -> SensorMessage:
     """Parse untrusted payload bytes into a dequantised :class:`SensorMessage`.
 
-    Raises CodecError for every fault of the bytes (see the module docstring);
-    ``map_shape`` (rows, cols) is the shared map, on which the sender's window must fit.
+    Raises CodecError, never another exception, for every fault of the bytes: truncated,
+    extra bytes, non-zero padding, unknown version, theta not in the codebook, a position
+    off the map or whose window does not fit. ``map_shape`` (rows, cols) is the shared
+    map, on which the sender's window must fit.
     """
     fmt.check_codebook(codebook)
     if not isinstance(data, bytes | bytearray | memoryview):

@@ -1,37 +1,11 @@
 """Emulated multi-host networks on one Linux machine: one network namespace per robot.
 
-Everything lives in namespaces this tool creates; the host's interfaces, addresses,
-qdiscs and firewall are never touched (nothing is created in the host namespace)::
-
-    <prefix>-<pid>-<tag>-hub     br0 10.A.B.254/24, and the delay relays
-      |-- v0 ===veth=== eth0 in <prefix>-<pid>-<tag>-<host0>   10.A.B.1/24
-      |-- v1 ===veth=== eth0 in <prefix>-<pid>-<tag>-<host1>   10.A.B.2/24
-
-``pid`` is the creating process (so :func:`cleanup_stale` tells crashed runs from live
-ones), ``tag`` 4 random hex digits and 10.A.B its two bytes. Interface names are per
-namespace, so parallel runs never collide. ``/etc/netns/<namespace>/hosts`` (which
-``ip netns exec`` mounts over ``/etc/hosts``) maps every host name and ``hub`` to its
-address, so processes dial ``tls/actor:7447`` as they would in compose.
-
-Link emulation per robot (:class:`LinkSpec`; the tc, iptables and relay pieces are in
-``deploy/netns_shaping.py``):
-
-* rate: ``tbf`` root qdisc on the robot's ``eth0``, i.e. what it sends (its uplink).
-  kbit = 1000 bit/s, counted on Ethernet frames (IP + TCP/UDP headers + 14 B).
-* loss: iptables ``statistic --mode random`` DROPs, each direction independently, always
-  on INPUT where they are silent (see :func:`deploy.netns_shaping.filter_ruleset`).
-* delay: the kernel has no netem, so a userspace TCP relay (:class:`common.tcp_relay.TcpRelay`)
-  runs in the hub namespace: ``net.relay(host, target, port)`` starts one and ``host`` dials
-  ``relay.endpoint()`` (e.g. ``tcp/10.A.B.254:40123``, or ``tls/hub:40123``) instead of
-  ``target:port``. Each chunk is held ``delay_ms`` each way, so a round trip grows by
-  ``2 * delay_ms``. TCP only; over tls/ the target's certificate needs a SAN for the name
-  dialled (``DNS:hub``).
-
-Teardown (``with`` exit, :meth:`EmulatedNetwork.down`, ``atexit``, SIGTERM/SIGHUP) stops
-the processes started in the namespaces and deletes the namespaces, which takes their
-veths, bridge, qdiscs and iptables rules with them. A SIGKILLed run leaves namespaces
-behind: :func:`cleanup_stale` (``python -m deploy.netns down``) removes those of dead
-creators. The CLI is in ``deploy/netns_cli.py``.
+:class:`EmulatedNetwork` puts each host on a bridge in a hub namespace and shapes its link
+(:class:`LinkSpec`: rate, loss, and delay through a relay; the tc, iptables and relay
+pieces are in :mod:`deploy.netns_shaping`). Nothing is created in the host namespace;
+teardown deletes the namespaces, and :func:`cleanup_stale` removes those a SIGKILLed run
+left. Layout, units and teardown: ``docs/deployment.md``, "Emulated networks"; the CLI is
+:mod:`deploy.netns_cli`.
 """
 
 from __future__ import annotations
@@ -112,10 +86,18 @@ def _track(net: EmulatedNetwork, live: bool) -> None:
 
 # ------------------------------------------------------------------ network
 class EmulatedNetwork:
-    """Robots on private namespaces joined by a bridge; see the module docstring.
+    """Robots on private namespaces joined by a bridge::
 
-    Use as a context manager (or :meth:`up` / :meth:`down`). Raises
-    :class:`NetnsUnavailableError` without root, namespaces or the needed tools.
+        <prefix>-<pid>-<tag>-hub     br0 10.A.B.254/24, and the delay relays
+          |-- v0 ===veth=== eth0 in <prefix>-<pid>-<tag>-<host0>   10.A.B.1/24
+          |-- v1 ===veth=== eth0 in <prefix>-<pid>-<tag>-<host1>   10.A.B.2/24
+
+    ``pid`` is the creating process (so :func:`cleanup_stale` tells crashed runs from live
+    ones), ``tag`` 4 random hex digits and 10.A.B its two bytes. Every namespace's
+    ``/etc/netns/<namespace>/hosts`` maps each host name and ``hub`` to its address.
+    Use as a context manager (or :meth:`up` / :meth:`down`; teardown also runs at exit and
+    on SIGTERM/SIGHUP). Raises :class:`NetnsUnavailableError` without root, namespaces or
+    the needed tools.
     """
 
     def __init__(

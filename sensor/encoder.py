@@ -1,35 +1,11 @@
-"""The Sensor's encoder: exhaustive search over the codebook, Eq. (encoder).
+"""The Sensor's encoder, Eq. (encoder): ``theta*_t = argmin_theta J_t(theta)`` over the codebook.
 
-For every template ``theta`` the Sensor compresses its current 7 x 7 window,
-puts the values through the codec's quantisers exactly as the Actor will
-receive them, adds the candidate to its *own* constraint set ``C_t^s`` and
-predicts the Actor's decoder on it (the paper: "the estimation vector is
-computed using Eq. (decod_paper) with the constraint set C_t^s"). It then scores
-
-    J(theta) = beta D + (1 - beta) H + lambda(theta),
-    D = || W o (x~ - xhat(theta_{0:t})) ||^2   over the cells the Sensor has observed,
-    H = || W o h(theta_{0:t}) ||^2             over all cells,
-    lambda(theta) = lambda_per_cell * k^theta,
-
-and picks the smallest J, ties broken by the smallest theta. ``x~`` is the
-Sensor's full-resolution observations so far; D is summed over the cells
-where ``x~`` is defined (elsewhere the Sensor has nothing to compare with).
-Units: map values in [0, 1]; J is dimensionless.
-
-Pruning (exact, on by default)
-------------------------------
-``H(theta)`` needs no decode: ``h`` is Eq. (bounds) of the interval bounds
-Eq. (x_bounds), which :meth:`~common.decoder_incremental.IncrementalDecoder.uncertainty_bound_with`
-computes directly. A candidate changes ``xhat`` only on the cells
-:meth:`~common.decoder_incremental.IncrementalDecoder.changed_cells` names;
-elsewhere it equals the set's own decode bit for bit. So
-``J(theta) >= lambda(theta) + beta D_out + (1 - beta) H(theta)``, ``D_out`` summed
-over the other cells with the set's own decode (D >= 0 on the changed ones).
-Candidates are decoded best bound first (ties by theta's rank); once a bound exceeds
-the best J so far by more than a rounding margin (``PRUNE_RTOL``) that candidate and
-every later one cannot win, not even a tie, and are not decoded. The choice (theta,
-payload) is the exhaustive search's; ``prune=False`` scores every candidate
-(``EncoderChoice.scores`` then holds all of them).
+Each candidate is quantised exactly as the Actor will receive it and decoded on the
+Sensor's own constraint set ``C_t^s`` (its prediction of the Actor's decoder), and scored
+by ``J = beta D + (1 - beta) H + lambda(theta)``, Eq. (encoder_a) with D and H of
+Eq. (encoder_b) (:meth:`Encoder.choose`). Ties go to the smallest theta. Pruning by a lower
+bound is exact: the choice is the exhaustive search's (``docs/design.md``, "Encoder").
+Map values in [0, 1]; J is dimensionless.
 """
 
 from __future__ import annotations
@@ -55,7 +31,7 @@ PRUNE_RTOL = 1e-9
 class EncoderChoice:
     """The selected abstraction theta*_t, its payload, the score J of each candidate
     decoded (every candidate unless pruned; ``pruned`` lists the others) and the lower
-    bound on J of every candidate (``bounds``, the pruning bound of the module text)."""
+    bound on J of every candidate (``bounds``, the pruning bound of :meth:`Encoder.choose`)."""
 
     theta: int
     message: SensorMessage
@@ -129,7 +105,32 @@ class Encoder:
     def choose(
         self, center: Cell, window_values: np.ndarray, weights: np.ndarray, t: int
     ) -> EncoderChoice:
-        """Eq. (encoder): theta*_t = argmin_theta J_t(theta); does not change the state."""
+        """Eq. (encoder): theta*_t = argmin_theta J_t(theta); does not change the state.
+
+        For every template ``theta`` the window is compressed, put through the codec's
+        quantisers, added to the Sensor's own ``C_t^s`` and decoded (the paper: "the
+        estimation vector is computed using Eq. (decod_paper) with the constraint set
+        C_t^s"), and scored::
+
+            J(theta) = beta D + (1 - beta) H + lambda(theta),
+            D = || W o (x~ - xhat(theta_{0:t})) ||^2   over the cells the Sensor has observed,
+            H = || W o h(theta_{0:t}) ||^2             over all cells,
+            lambda(theta) = lambda_per_cell * k^theta,
+
+        ``x~`` being the Sensor's full-resolution observations so far (elsewhere it has
+        nothing to compare with). Ties go to the smallest theta (the first of ``thetas``).
+
+        Pruning (``prune``, exact): ``H`` needs no decode
+        (:meth:`~common.decoder_incremental.IncrementalDecoder.uncertainty_bound_with`), and
+        a candidate changes ``xhat`` only on the cells
+        :meth:`~common.decoder_incremental.IncrementalDecoder.changed_cells` names, so
+        ``lambda(theta) + beta D_out + (1 - beta) H(theta)``, ``D_out`` summed over the other
+        cells with the set's own decode, is a lower bound of ``J(theta)``. Candidates are
+        decoded best bound first (ties by theta's rank); once a bound exceeds the best J so
+        far by more than ``PRUNE_RTOL`` (relative), it and every later one cannot win, not
+        even a tie, and are not decoded. ``prune=False`` decodes every candidate
+        (``EncoderChoice.scores`` then holds all of them).
+        """
         w = np.asarray(weights, dtype=float).reshape(-1)
         seen = ~np.isnan(self.observed)
         p = self.params
@@ -179,7 +180,7 @@ class Encoder:
         )
 
     def _d_terms(self, w: np.ndarray, seen: np.ndarray, xhat: np.ndarray) -> np.ndarray:
-        """The per-cell terms of D over the observed cells ``seen`` (the module text)."""
+        """The per-cell terms of D over the observed cells ``seen`` (:meth:`choose`)."""
         return (w[seen] * (self.observed[seen] - xhat[seen])) ** 2
 
     def commit(self, abstraction: Abstraction) -> None:
