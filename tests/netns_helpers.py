@@ -1,13 +1,11 @@
 """Shared helpers of the network-namespace tests (tests/deploy/test_netns.py and
 tests/faults/test_faults_netns.py).
 
-Importing this module puts the repository root on ``sys.path`` (so ``deploy`` imports
-however pytest was started) and gives :data:`ROOT`, the ``netns_ok`` fixture (it skips
-with the reason where namespaces cannot be made here, and fails instead under
-``CI=true``: CI runs as root, so the netns tests must run there), and the measuring
-programs run inside namespaces (:data:`TOOLS`, started by :func:`tool`, awaited with
-:func:`wait_ready` and :func:`result`). pytest runs with ``pythonpath = ["tests"]``, so
-this is importable as ``netns_helpers``; a test module binds the fixture by name
+Gives :data:`ROOT`, the ``netns_ok`` fixture (it skips with the reason where namespaces
+cannot be made here, and fails instead under ``CI=true``: CI runs as root, so the netns
+tests must run there), and the measuring programs run inside namespaces (:data:`TOOLS`,
+started by :func:`tool`, awaited with :func:`wait_ready` and :func:`result`). Imported
+as ``tests.netns_helpers``; a test module binds the fixture by name
 (``netns_ok = netns_helpers.netns_ok``).
 """
 
@@ -24,11 +22,9 @@ from typing import TYPE_CHECKING, Any
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+from deploy import netns
 
-from deploy import netns  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 if TYPE_CHECKING:
     from deploy.netns import EmulatedNetwork

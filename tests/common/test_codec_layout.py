@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-from codec_helpers import CB, FMT, FMT_NO_VAR, FORMATS, MAP, _msg, _valid
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -26,6 +25,7 @@ from common.codec import (
 from common.compression import compress, place
 from common.constraints import Abstraction
 from common.params import Params
+from tests.common.codec_helpers import CB, FMT, FMT_NO_VAR, FORMATS, MAP, _msg, _valid
 
 
 def _bits(data: bytes) -> str:

@@ -8,7 +8,6 @@ import struct
 
 import numpy as np
 import pytest
-from codec_helpers import CB, FMT, FORMATS, MAP, _msg, _valid
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -20,6 +19,7 @@ from common.codec import (
     decode_message,
     encode_message,
 )
+from tests.common.codec_helpers import CB, FMT, FORMATS, MAP, _msg, _valid
 
 # -- decoding bad bytes ---------------------------------------------------------------
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from reference_decoder import make_case, max_violation, objective, reference_decode
 
 from common.constraints import Abstraction, ConstraintSet
 from common.decoder import DecodeError, DecodeStatus, decode
@@ -25,6 +24,7 @@ from common.solver import (
     map_status,
     solve_conic,
 )
+from tests.reference_decoder import make_case, max_violation, objective, reference_decode
 
 OK = (DecodeStatus.OPTIMAL, DecodeStatus.ALMOST_OPTIMAL)
 

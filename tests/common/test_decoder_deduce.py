@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from reference_decoder import make_case, max_violation, objective, reference_decode
 
 from common.constraints import Abstraction, ConstraintSet
 from common.decoder import DecodeStatus, decode
 from common.decoder_deduce import drop_duplicates, table
 from common.decoder_incremental import IncrementalDecoder
+from tests.reference_decoder import make_case, max_violation, objective, reference_decode
 
 OK = (DecodeStatus.OPTIMAL, DecodeStatus.ALMOST_OPTIMAL)
 

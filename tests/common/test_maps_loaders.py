@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from maps_helpers import FUZZ, assert_map_error
 
 from common.grid import MapError
 from common.maps import load_map, load_movingai_map, load_npy_map
+from tests.common.maps_helpers import FUZZ, assert_map_error
 
 
 # -- Moving AI -------------------------------------------------------------------

@@ -17,7 +17,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
-from maps_helpers import FUZZ, assert_map_error, shared
 
 from common.grid import GridMap, MapError
 from common.maps import (
@@ -29,6 +28,7 @@ from common.maps import (
     parse_cell,
     resample,
 )
+from tests.common.maps_helpers import FUZZ, assert_map_error, shared
 
 EPS = 0.501
 START, GOAL = (6, 29), (43, 25)

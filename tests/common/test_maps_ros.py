@@ -13,10 +13,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
-from maps_helpers import FUZZ, assert_map_error
 
 from common.grid import MapError
 from common.maps import load_map, load_ros_map, parse_pgm
+from tests.common.maps_helpers import FUZZ, assert_map_error
 
 
 # -- helpers -------------------------------------------------------------------

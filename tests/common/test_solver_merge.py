@@ -7,13 +7,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from reference_decoder import make_case
 
 import common.decoder as decoder_module
 from common.decoder import CLARABEL_SETTINGS, decode
 from common.projection import BallProjection, Multipliers, kkt_residuals
 from common.projection_clarabel import solve_ball_projection, symmetry_classes
 from common.solver import SolverStatus
+from tests.reference_decoder import make_case
 
 OK = (SolverStatus.OPTIMAL, SolverStatus.ALMOST_OPTIMAL)
 

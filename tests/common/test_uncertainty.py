@@ -6,18 +6,18 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from reference_decoder import (
+
+from common.constraints import Abstraction, ConstraintSet
+from common.decoder import decode
+from common.decoder_incremental import IncrementalDecoder
+from common.uncertainty import uncertainty_bound, uncertainty_interval
+from tests.reference_decoder import (
     make_case,
     random_partition,
     reference_ranges,
     smooth_map,
     window_abstraction,
 )
-
-from common.constraints import Abstraction, ConstraintSet
-from common.decoder import decode
-from common.decoder_incremental import IncrementalDecoder
-from common.uncertainty import uncertainty_bound, uncertainty_interval
 
 SQUARE = np.array([0, 1, 4, 5])  # a 2 x 2 group on a 4 x 4 map (flat indices)
 

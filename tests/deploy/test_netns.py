@@ -22,13 +22,13 @@ import textwrap
 import threading
 from collections.abc import Iterator
 
-import netns_helpers
 import pytest
-from netns_helpers import ROOT, result, tool, wait_ready
 
 from deploy import netns
 from deploy.netns import EmulatedNetwork, LinkSpec, NetnsError, NetnsUnavailableError
 from deploy.netns_shaping import filter_ruleset
+from tests import netns_helpers
+from tests.netns_helpers import ROOT, result, tool, wait_ready
 
 netns_ok = netns_helpers.netns_ok  # the shared fixture (pytest finds fixtures by name)
 

@@ -16,12 +16,12 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_security import LOOPBACK, ROOT, SECURITY, listener, tls_files
 
 from common.zenoh_bus import ZenohBus
 from common.zenoh_config import make_config
 from common.zenoh_endpoints import free_tcp_port
 from common.zenoh_tls_probe import diagnose_connect, probe_tls, tls_settings
+from tests.deploy.test_security import LOOPBACK, ROOT, SECURITY, listener, tls_files
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(120)]
 

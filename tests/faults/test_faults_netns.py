@@ -23,12 +23,12 @@ import threading
 import time
 from pathlib import Path
 
-import netns_helpers
 import pytest
-from netns_helpers import ROOT
-from runtime.launch_helpers import PACED_LINK, Proc, mission_file, round_of
 
 from deploy.netns import EmulatedNetwork, LinkSpec
+from tests import netns_helpers
+from tests.netns_helpers import ROOT
+from tests.runtime.launch_helpers import PACED_LINK, Proc, mission_file, round_of
 
 pytestmark = [pytest.mark.system, pytest.mark.zenoh, pytest.mark.netns]
 

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from runtime.launch_helpers import Proc, cleanup, mission_file, round_of, start_sensor_proc
 
 from actor.payload_log import logged_rounds, read_log
 from common.codebook import default_codebook
@@ -27,6 +26,7 @@ from common.codec import PayloadFormat, SensorMessage, encode_message
 from common.mission import load_mission
 from sim.episode import run_episode
 from sim.methods import method
+from tests.runtime.launch_helpers import Proc, cleanup, mission_file, round_of, start_sensor_proc
 
 pytestmark = [pytest.mark.system, pytest.mark.zenoh]
 

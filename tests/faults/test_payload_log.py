@@ -14,7 +14,6 @@ from pathlib import Path
 
 import msgpack
 import pytest
-from runtime.test_launch import in_process, small
 
 from actor.payload_log import (
     MAGIC,
@@ -28,6 +27,7 @@ from actor.payload_log import (
 from actor.replay import ReplayError, digest_of, open_payload_log
 from actor.runtime import run_actor
 from common.bus import InMemoryHub
+from tests.runtime.test_launch import in_process, small
 
 
 def write_sample(path: Path, fsync=lambda fd: None) -> PayloadLog:
@@ -241,10 +241,10 @@ def test_a_restarted_actor_carries_on_the_rejection_counts(tmp_path) -> None:
     import time
 
     import numpy as np
-    from runtime.test_launch import start_sensor
 
     from common.codebook import default_codebook
     from common.codec import PayloadFormat, SensorMessage, encode_message
+    from tests.runtime.test_launch import start_sensor
 
     m = small()
     path = tmp_path / "attacked.log"

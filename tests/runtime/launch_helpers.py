@@ -1,7 +1,7 @@
 """Helpers for the runtime's process tests: real Actor, Sensor and ``tde launch`` processes.
 
 Used by tests/runtime/test_launch_processes.py and tests/faults/ (imported as
-``runtime.launch_helpers``; tests/ is on the path). Every process is started in its own
+``tests.runtime.launch_helpers``). Every process is started in its own
 session, its stdout lines collected, and killed by ``cleanup()`` if still alive.
 """
 

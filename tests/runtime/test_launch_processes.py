@@ -18,7 +18,10 @@ import time
 from pathlib import Path
 
 import pytest
-from runtime.launch_helpers import (
+
+from sim.episode import run_episode
+from sim.methods import method
+from tests.runtime.launch_helpers import (
     PACED_LINK,
     ROOT,
     Proc,
@@ -33,9 +36,6 @@ from runtime.launch_helpers import (
     start_sensor_proc,
     wait_for_round,
 )
-
-from sim.episode import run_episode
-from sim.methods import method
 
 
 @pytest.mark.system

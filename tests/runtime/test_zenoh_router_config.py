@@ -20,13 +20,13 @@ import time
 from pathlib import Path
 
 import pytest
-from runtime.test_zenoh_bus import open_bus
 
 from common.bus_conformance import closing_all, collect, wait_for
 from common.tcp_relay import TcpRelay
 from common.zenoh_bus import ZenohBus, ZenohBusError, run_router
 from common.zenoh_config import ZenohSettings, make_config
 from common.zenoh_endpoints import free_tcp_port, tcp_endpoint
+from tests.runtime.test_zenoh_bus import open_bus
 
 ROOT = Path(__file__).resolve().parents[2]
 zenoh_sessions = pytest.mark.zenoh

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from reference_decoder import reference_decode
 
 from common.codebook import default_codebook
 from common.codec import PayloadFormat, decode_message, to_abstraction
@@ -13,6 +12,7 @@ from common.grid import window_indices
 from common.params import Params
 from common.uncertainty import uncertainty_bound
 from sensor.encoder import Encoder
+from tests.reference_decoder import reference_decode
 
 SHAPE = (16, 16)
 CB = default_codebook()

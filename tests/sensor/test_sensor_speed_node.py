@@ -7,7 +7,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from runtime.test_equivalence import run_in_process
 
 from common.action_selector import SensorAction
 from common.bus import InMemoryHub
@@ -22,6 +21,7 @@ from sensor.runtime import VehicleBody
 from sim.episode import run_episode
 from sim.methods import method
 from sim.world import SimulatedSensorBody, World
+from tests.runtime.test_equivalence import run_in_process
 
 
 def _node(speed: int, policy: str = "central", route=()):

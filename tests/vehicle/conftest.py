@@ -8,10 +8,10 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
-from vehicle.mavlink_helpers import Client, config
 
 from sim.vehicle.mavlink_vehicle import Vehicle, VehicleConfig, WallClock
 from sim.vehicle.process import client_endpoint
+from tests.vehicle.mavlink_helpers import Client, config
 
 
 @pytest.fixture

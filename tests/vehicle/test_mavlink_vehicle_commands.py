@@ -11,7 +11,6 @@ import time
 
 import numpy as np
 import pytest
-from vehicle.mavlink_helpers import KEY, NAN, SYSID, Client, R, config, ml
 
 from common.mavlink.geo import GeoFrame
 from common.mavlink.protocol import CopterMode
@@ -23,6 +22,7 @@ from sim.vehicle.mavlink_vehicle import (
     signing_key_from_text,
 )
 from sim.vehicle.process import client_endpoint
+from tests.vehicle.mavlink_helpers import KEY, NAN, SYSID, Client, R, config, ml
 
 # -- which commands are for this vehicle -----------------------------------------------------
 

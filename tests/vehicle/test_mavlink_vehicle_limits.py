@@ -10,7 +10,6 @@ import threading
 import time
 
 import pytest
-from vehicle.mavlink_helpers import SYSID, Client, R, config, ml
 
 from common.mavlink.protocol import MAX_LOCKSTEP_MS
 from sensor.vehicle_results import VehicleTelemetry
@@ -24,6 +23,7 @@ from sim.vehicle.mavlink_vehicle import (
 )
 from sim.vehicle.process import client_endpoint, start_vehicle
 from sim.vehicle.telemetry import STREAM_ORDER
+from tests.vehicle.mavlink_helpers import SYSID, Client, R, config, ml
 
 pytestmark = pytest.mark.mavlink
 

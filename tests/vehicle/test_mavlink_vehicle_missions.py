@@ -4,7 +4,8 @@ its answer (a ground station's ``wp list`` used to wait forever)."""
 from __future__ import annotations
 
 import pytest
-from vehicle.mavlink_helpers import SYSID, ml
+
+from tests.vehicle.mavlink_helpers import SYSID, ml
 
 pytestmark = pytest.mark.mavlink
 

@@ -10,7 +10,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from vehicle.mavlink_helpers import NAN, SYSID, Client, R, config, ml
 
 from common.mavlink.geo import GeoFrame
 from common.mavlink.protocol import CopterMode
@@ -26,6 +25,7 @@ from sim.vehicle.mavlink_vehicle import (
     check_endpoint,
 )
 from sim.vehicle.process import client_endpoint
+from tests.vehicle.mavlink_helpers import NAN, SYSID, Client, R, config, ml
 
 # -- what a ground station needs ------------------------------------------------------------
 

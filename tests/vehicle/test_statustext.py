@@ -8,10 +8,10 @@ import re
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from vehicle.mavlink_helpers import SYSID, ml
 
 from sensor.vehicle_telemetry import StatusTextAssembler
 from sim.vehicle.telemetry import STATUSTEXT_LEN, statustext_chunks
+from tests.vehicle.mavlink_helpers import SYSID, ml
 
 LONG = "TDE_STEP to 2147484000 ms is past the 2147483647 ms (24.8 days) an ack can carry"
 

@@ -9,7 +9,6 @@ import subprocess
 import sys
 
 import pytest
-from vehicle.mavlink_helpers import config, ml
 
 from common.mavlink.endpoints import VehicleError, check_endpoint
 from common.mavlink.geo import MAX_MAP_EXTENT_M, GeoError, GeoFrame
@@ -19,6 +18,7 @@ from sim.vehicle.cli import main
 from sim.vehicle.config import MAX_ALT_M, MAX_SPEEDUP, VehicleConfig
 from sim.vehicle.mavlink_vehicle import ManualClock, Vehicle, WallClock
 from sim.vehicle.telemetry import STREAM_ORDER
+from tests.vehicle.mavlink_helpers import config, ml
 
 # -- refused beyond the bounds ----------------------------------------------------------------
 

@@ -6,10 +6,10 @@ from __future__ import annotations
 import re
 
 import pytest
-from vehicle.mavlink_helpers import Client, ml
 
 from common.mission import VehiclesConfig
 from sim.launch import Launch
+from tests.vehicle.mavlink_helpers import Client, ml
 
 pytestmark = [pytest.mark.mavlink, pytest.mark.system]
 

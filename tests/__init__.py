@@ -1,0 +1,1 @@
+"""The tde test suite: a package, so helpers import as ``tests.<module>``."""

@@ -1,0 +1,1 @@
+"""Tests of actor/: the planner, the plan values, the node logic, the diagnosis."""

@@ -1,0 +1,1 @@
+"""Tests of deploy/: packaging, Zenoh security and TLS, network namespaces."""

@@ -1,0 +1,1 @@
+"""Fault injection (real processes, network namespaces) and the Actor's payload log."""

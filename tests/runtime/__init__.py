@@ -1,0 +1,1 @@
+"""Tests of the distributed runtime: the Zenoh bus and configs, missions, tde launch."""

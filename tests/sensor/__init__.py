@@ -1,0 +1,1 @@
+"""Tests of sensor/: the encoder and the Sensor's node logic."""

@@ -1,0 +1,1 @@
+"""Tests of sim/: episodes, methods, metrics, figures and the tde sim command."""

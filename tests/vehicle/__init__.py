@@ -1,0 +1,1 @@
+"""Tests of the simulated vehicle (sim/vehicle/) and the Sensor's MAVLink link."""
