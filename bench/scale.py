@@ -1,31 +1,11 @@
 """``tde bench scale``: one round's compute on a 256 x 256 map with 16 Sensors, and on 64 x 64.
 
-Runs the in-process simulator's node logic (:mod:`sim.episode`: the Actor's and the
-Sensors' logic over the in-memory bus) round by round, with the same calls in the same
-order as :func:`sim.episode.run_episode`, and times two parts of each round
-(``time.perf_counter``, wall seconds):
-
-* the Actor: :meth:`actor.node.ActorLogic.plan` (decode of everything received,
-  Eq. (decod_paper); the path, Eq. (path); h_t, W_t, R_t and every Sensor's action,
-  Algorithm 1) and :meth:`~actor.node.ActorLogic.close_round`;
-* one Sensor's encoder step: Sensor 1's :meth:`sensor.node.SensorNode.poll` (sense,
-  W_t, Eq. (encoder) over the codebook with its decodes, publish, move).
-
-``round_s`` is their sum: what one round costs when the Sensors run in parallel on
-their own machines, as they do in a mission. Reported per configuration: the medians
-over the first ``--rounds`` rounds (Sensors are active for t = 0..T), and the process's
-peak resident memory (each configuration runs in its own spawned process).
-
-Configurations, measured in the same run:
-
-* ``256x256``: the built-in terrain map at 256 x 256 (:func:`common.maps.default_map`),
-  16 Sensors, method ``tde`` with l = 2, start and goal by
-  :func:`sim.pairs.draw_start_goal` (episode 0 of ``--seed``), the Sensors' starts by
-  :func:`sim.methods.draw_sensor_starts` near the start (stream ``[seed, 0]``);
-* ``64x64``: the default map, 3 Sensors, the paper's start (6, 29) and goal (43, 25),
-  the same method and Sensor-start rule.
-
-Target: at most ``TARGET_S`` = 1 s per round at 256 x 256 with 16 Sensors.
+Times the in-process simulator's node logic round by round (:func:`timed_rounds`): the
+Actor's part of a round plus one Sensor's encoder step, what a round costs when the
+Sensors run on their own machines, in wall seconds. Per configuration (:func:`setup`,
+each in its own spawned process) the medians and the peak resident memory
+(:func:`measure`). Target: at most ``TARGET_S`` = 1 s per round at 256 x 256 with 16
+Sensors. Measured figures: ``README.md``, "Benchmarks".
 """
 
 from __future__ import annotations
@@ -69,7 +49,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def setup(cfg: Config, seed: int):
-    """(grid, params, method, Sensor starts) of ``cfg``."""
+    """(grid, params, method, Sensor starts) of ``cfg``.
+
+    ``256x256``: the built-in terrain map at 256 x 256 (:func:`common.maps.default_map`),
+    16 Sensors, method ``tde`` with l = 2, start and goal by
+    :func:`sim.pairs.draw_start_goal` (episode 0 of ``seed``), the Sensors' starts by
+    :func:`sim.methods.draw_sensor_starts` near the start (stream ``[seed, 0]``).
+    ``64x64``: the default map, 3 Sensors, the paper's start (6, 29) and goal (43, 25),
+    the same method and Sensor-start rule.
+    """
     import numpy as np
 
     from common.maps import default_map
@@ -92,7 +80,12 @@ def timed_rounds(grid, params, meth, sensor_starts, rounds: int, *, progress: st
                  ) -> tuple[list[float], list[float], Any]:
     """Per round t = 0 .. ``rounds`` - 1 (or to the episode's end): the Actor's seconds
     (plan + close_round) and Sensor 1's (its poll: sense, encode, publish, move), and the
-    Actor. The calls are :func:`sim.episode.run_episode`'s, in its order."""
+    Actor. The calls are :func:`sim.episode.run_episode`'s, in its order, timed with
+    ``time.perf_counter``: the Actor's :meth:`actor.node.ActorLogic.plan` (decode of
+    everything received, Eq. (decod_paper); the path, Eq. (path); h_t, W_t, R_t and every
+    Sensor's action, Algorithm 1) and :meth:`~actor.node.ActorLogic.close_round`;
+    Sensor 1's :meth:`sensor.node.SensorNode.poll` (sense, W_t, Eq. (encoder) over the
+    codebook with its decodes, publish, move)."""
     from common.codebook import default_codebook
     from common.messages import PLAN_KEY
     from sim.episode import episode_setup
@@ -138,7 +131,11 @@ def timed_rounds(grid, params, meth, sensor_starts, rounds: int, *, progress: st
 
 
 def measure(cfg: Config, seed: int, rounds: int, progress: bool = True) -> dict[str, Any]:
-    """One configuration's figures (run it in a fresh process for its own peak RSS)."""
+    """One configuration's figures (run it in a fresh process for its own peak RSS).
+
+    ``round_s`` is the sum of the Actor's and Sensor 1's seconds of a round; the medians
+    are over the first ``rounds`` rounds (Sensors are active for t = 0..T).
+    """
     grid, params, meth, starts = setup(cfg, seed)
     actor_s, sensor_s, _ = timed_rounds(grid, params, meth, starts, rounds,
                                         progress=cfg.name if progress else "")

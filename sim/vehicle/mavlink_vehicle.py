@@ -1,33 +1,12 @@
 """A simulated multicopter behind a MAVLink 2 shim, speaking like ArduPilot Copter SITL.
 
-The flight itself is :mod:`sim.vehicle.kinematics` (pure); this module only turns
-MAVLink messages into transitions of that model, streams telemetry and keeps time.
-The clocks are :mod:`sim.vehicle.clocks`, opening the endpoints :mod:`sim.vehicle.links`
-(both re-exported here).
-The configuration (:class:`VehicleConfig`) is validated in :mod:`sim.vehicle.config`, the
-endpoints and the signing key (:func:`check_endpoint`, :func:`signing_key_from_text`,
-:class:`VehicleError`) in :mod:`common.mavlink.endpoints`; all are re-exported here.
-The message set and the COMMAND_ACK results are listed in ``docs/vehicle.md``.
-
-Time. Simulated time advances in fixed physics steps of ``physics_dt_s``; the
-step counter ``k`` is the vehicle's clock (``time_boot_ms = k * dt`` in ms, modulo
-2^32 as the uint32 field and ArduPilot's ``millis()`` wrap) and every
-periodic message is sent on steps that are multiples of its interval, so the
-telemetry is a function of the step counter and the commands only.
-
-* Real time with a speed-up (default): the injected :class:`Clock` says how much
-  simulated time has passed (``sim time = factor * wall time`` for
-  :class:`WallClock`); the vehicle integrates the steps due.
-* Lockstep (``lockstep=True``): simulated time only moves when the controller
-  sends ``COMMAND_LONG(MAV_CMD_TDE_STEP = MAV_CMD_USER_1 = 31010, param1 = seconds)``;
-  the vehicle integrates ``round(seconds / dt)`` steps as fast as it can, sends the
-  telemetry due on them, then acknowledges with ``result_param2 = time_boot_ms``.
-  Two runs with the same commands give the same telemetry. The failsafe is off.
-
-Failsafe. In real time, a vehicle that has heard no valid message for
-``failsafe_timeout_s`` wall seconds while armed switches to BRAKE and holds its position
-(a landing or a return, LAND or RTL, carries on instead), reports MAV_STATE_CRITICAL in
-its HEARTBEAT and says so in a STATUSTEXT.
+The flight is :mod:`sim.vehicle.kinematics` (pure); this module turns MAVLink messages into
+its transitions, streams telemetry and keeps time, in real time with a speed-up or in
+lockstep (time moves only on ``MAV_CMD_TDE_STEP``; no failsafe then). Re-exported here:
+the clocks (:mod:`sim.vehicle.clocks`), the endpoint openers (:mod:`sim.vehicle.links`),
+:class:`VehicleConfig` (:mod:`sim.vehicle.config`), and :func:`check_endpoint`,
+:func:`signing_key_from_text`, :class:`VehicleError` (:mod:`common.mavlink.endpoints`).
+The message set, time and the failsafe: ``docs/vehicle.md``.
 """
 
 from __future__ import annotations
