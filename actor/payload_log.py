@@ -1,31 +1,11 @@
 """The Actor's append-only payload log: what it accepted, per round, on disk (crash recovery).
 
-File layout (all integers big-endian)::
-
-    b"TDEPLOG1"                                  8-byte magic
-    record*                                      each: u32 length, u32 CRC32(body), body
-
-A record body is a msgpack list, its first item the kind:
-
-* ``["mission", digest]``: first record, the mission's fingerprint (a log of another
-  mission is refused);
-* ``["begin", t, [active ids]]``: round ``t`` starts with these Sensors; written and
-  fsync'd *before* the plan of round ``t`` is published, so every plan a Sensor saw
-  is in the log;
-* ``["payload", t, key, bytes]``: one payload the Actor ACCEPTED in round ``t``
-  (raw bytes as received on ``key``), written at once (``os.write``: safe against
-  SIGKILL), fsync'd with the round's end;
-* ``["end", t, [row, col], {name: count}]``: round ``t`` closed, the Actor moved to
-  ``(row, col)``; fsync'd. The map (optional on reading) holds the counts of what the
-  Actor did *not* accept so far (``malformed``, ``stale``, ``duplicate``, ``forged``,
-  ``unknown_sender``, ``receive_errors``) and the uplink's totals over every message
-  (``uplink_messages``, ``uplink_payload_bytes``, ``uplink_framing_bytes``,
-  ``received_bits/<sensor>``), so that a restarted Actor carries them on.
-
-A torn or garbled tail (short length, short body, CRC mismatch, undecodable body) is
-detected on reading: everything from the first bad record on is skipped (counted in
-``skipped_bytes``, logged) and, when the log is reopened for appending, cut off.
-Pure file I/O: no transport, no node logic. Errors are :class:`PayloadLogError`.
+The magic ``b"TDEPLOG1"``, then records framed as u32 length + u32 CRC32(body) + a msgpack
+body, big-endian: ``["mission", digest]`` first, then per round ``["begin", ...]``, its
+``["payload", ...]`` records and ``["end", ...]``. What each holds and when it is fsync'd:
+``docs/faults.md``, "The Actor's payload log". A torn or garbled tail is skipped on reading
+(``skipped_bytes``) and cut off when the log is reopened for appending. Pure file I/O: no
+transport, no node logic. Errors are :class:`PayloadLogError`.
 """
 
 from __future__ import annotations
@@ -230,7 +210,8 @@ class PayloadLog:
 
     def end_round(self, t: int, position: tuple[int, int],
                   counts: dict[str, int] | None = None) -> None:
-        """Round ``t`` closed, the Actor now at ``position``, rejections so far (fsync'd)."""
+        """Round ``t`` closed, the Actor now at ``position`` (fsync'd). ``counts``: what was
+        not accepted so far and the uplink's totals, so a restarted Actor carries them on."""
         body: list[Any] = ["end", t, [int(position[0]), int(position[1])]]
         if counts is not None:
             body.append({str(k): int(v) for k, v in counts.items()})

@@ -1,30 +1,10 @@
 """Path weights around the Actor's path, Eq. (path_weights), and the reward R_t, Eq. (reward).
 
-Eq. (path_weights): for every map cell ``p``,
-
-    w(p) = (|pi_d| / |pi*|) * exp(-d^2 / (2 v)),   d = min_{p_pi in pi*} ||p - p_pi||,
-
-with ``d`` the Euclidean distance in cells between cell indices ``(row, col)``,
-``|pi*| = len(path)`` (start and goal included) and ``|pi_d|`` the number of
-path nodes from the Actor's current cell ``path[0]`` (counted as 1) up to and
-including the minimising node: ``|pi_d| = k + 1`` for ``path[k]``.
-
-Conventions:
-* Ties in the argmin (several path nodes at the same distance ``d``) pick the
-  node with the **largest** index, i.e. the one nearest the goal, since the
-  paper prioritises the target's vicinity. Distances are compared as exact
-  integer squared distances, so ties are exact.
-* An empty path gives all-zero weights (there is no area of interest).
-* A cell that appears twice in the path is one node per appearance; the tie
-  rule then picks its later appearance.
-
-Computation (exact, integer arithmetic): the squared distance ``d^2`` to the nearest
-node is scipy's exact Euclidean feature transform (Maurer's algorithm, integer
-coordinates); the node index comes from every lattice point at exactly that distance
-(the circle ``dr^2 + dc^2 = d^2`` around the cell), the largest index among the nodes
-found there, and only where ``exp(-d^2 / 2v)`` is not 0 (elsewhere the weight is 0
-whatever the node). Equal, bit for bit, to the direct minimum over all (cell, node)
-pairs (:func:`nearest_node_pairs`, kept as the reference).
+``w(p) = (|pi_d| / |pi*|) exp(-d^2 / (2 v))``: ``d`` the Euclidean distance in cells from
+``p`` to the nearest path node, ``|pi_d|`` the nodes from the Actor's cell (counted as 1)
+to that node; ties go to the node nearest the goal, an empty path gives zeros
+(:func:`path_weights`). Computed in exact integer arithmetic, equal bit for bit to the
+direct minimum over all (cell, node) pairs, :func:`nearest_node_pairs` (the reference).
 """
 
 from __future__ import annotations
@@ -53,8 +33,21 @@ def path_weights(path: Sequence[Cell], shape: tuple[int, int], *, v: float) -> n
 
     ``path`` is the Actor's current path ``pi*_t`` as ``(row, col)`` cells from
     its current cell to the goal; ``v`` (cells^2) sets the width of the region
-    of interest. Ties in the argmin go to the node nearest the goal; an empty
-    path gives zeros (see the module docstring).
+    of interest. For every map cell ``p``::
+
+        w(p) = (|pi_d| / |pi*|) * exp(-d^2 / (2 v)),   d = min_{p_pi in pi*} ||p - p_pi||,
+
+    ``d`` between cell indices ``(row, col)``, ``|pi*| = len(path)`` (start and goal
+    included), ``|pi_d| = k + 1`` for the minimising node ``path[k]``. Ties in the argmin
+    (several nodes at the same ``d``, compared as exact integer squared distances) go to
+    the largest index, the node nearest the goal; a cell that appears twice in the path is
+    one node per appearance, so its later one wins. An empty path gives zeros.
+
+    ``d^2`` is scipy's exact Euclidean feature transform (Maurer's algorithm, integer
+    coordinates); the node index comes from every lattice point at exactly that distance
+    (the circle ``dr^2 + dc^2 = d^2`` around the cell), the largest index among the nodes
+    found there, and only where ``exp(-d^2 / 2v)`` is not 0 (elsewhere the weight is 0
+    whatever the node).
     """
     H, W = _check_shape(shape)
     if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
