@@ -1,29 +1,11 @@
 """``tde bench episode``: wall time of one Scenario-1 episode and the projected full reproduction.
 
-Measures, in one run on the default map: the median wall time of a
-Scenario-1 episode (3 Sensors, l = 10, the encoder's exact search over the 10
-templates, quantised payloads) over ``--repeats`` seeded episodes, and one
-episode of every other variant of Tables 1 and 2. Each timed Scenario-1 episode
-is also run with ``encoder_prune = false`` (every candidate decoded), alternating
-with the pruned run, and the two results must be identical: the ratio
-``prune_speedup`` is measured side by side. The projection of the
-whole reproduction (100 episodes of each Table 1 column and each Table 2
-column, AS and FI run in both square directions) divides the summed episode
-times by the number of workers (2 by default; the pool has no other
-overhead worth counting at this scale). The same projection of the time spent inside
-Clarabel's own calls (:func:`common.solver.solver_clock`: constructor and solve, not
-the adapter's Python) is ``projected_clarabel_s``: as long as the decoder solves the
-same problems with Clarabel, no speed-up of the Python side can go below it.
-
-``--tolerances`` records the Clarabel problems of one Greedy episode and solves them
-again at the decoder's tolerances, Clarabel's default and 1e-6, side by side: how much
-a looser solver could save.
-
-``--profile`` (on by default) runs the first Scenario-1 episode once more under
-cProfile and reports where its time goes, as shares of the profiled episode: the
-encoder (with its decodes), the Actor's decode, its planner, the Sensor action
-selection, and Clarabel (every decode's solver calls, inside the first two).
-cProfile slows Python code more than the solver, so the shares are indicative.
+On the default map: the median of ``--repeats`` Scenario-1 episodes (l = 10), each also
+run with ``encoder_prune = false`` side by side (the two must be identical), one episode of
+every other variant of Tables 1 and 2, and from them the projected time of the whole
+reproduction and of its time inside Clarabel (:func:`run`). ``--tolerances``
+(:func:`tolerance_sweep`) and ``--profile`` (:func:`profile_shares`) show where the time
+goes. Measured figures: ``README.md``, "Benchmarks".
 """
 
 from __future__ import annotations
@@ -71,7 +53,11 @@ TOLERANCES: tuple[tuple[str, dict[str, object] | None], ...] = (
 def tolerance_sweep(grid: GridMap, params: Params, variant: Variant,
                     starts: list[Cell]) -> dict[str, dict[str, float]]:
     """Time inside Clarabel for the problems of one episode, solved again at each of
-    :data:`TOLERANCES` in turn (the same problems, one after the other)."""
+    :data:`TOLERANCES` in turn (the same problems, one after the other).
+
+    ``--tolerances`` runs it on one Greedy episode: the decoder's tolerances, Clarabel's
+    default and 1e-6 side by side, how much a looser solver could save.
+    """
     with solver_clock(record=True) as rec:
         _timed(grid, params, variant, "", starts)
     out = {}
@@ -105,7 +91,13 @@ def _timed(grid, params, variant, direction, starts):
 
 
 def profile_shares(grid, params, variant, starts) -> dict[str, float]:
-    """Share of one profiled episode's time spent in each of :data:`PARTS`."""
+    """Share of one profiled episode's time spent in each of :data:`PARTS`.
+
+    ``--profile`` (on by default) runs the first Scenario-1 episode once more under
+    cProfile: the encoder (with its decodes), the Actor's decode, its planner, the Sensor
+    action selection, and Clarabel (every decode's solver calls, inside the first two).
+    cProfile slows Python code more than the solver, so the shares are indicative.
+    """
     prof = cProfile.Profile()
     prof.enable()
     _timed(grid, params, variant, "", starts)
@@ -120,6 +112,21 @@ def profile_shares(grid, params, variant, starts) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Time the episodes and print the figures (one JSON object with ``--json``).
+
+    The median wall time of a Scenario-1 episode (3 Sensors, l = 10, the encoder's exact
+    search over the 10 templates, quantised payloads) over ``--repeats`` seeded episodes,
+    each also run with ``encoder_prune = false`` (every candidate decoded), alternating with
+    the pruned run; the results must be identical, and ``prune_speedup`` is their ratio,
+    measured side by side. One episode of every other variant of Tables 1 and 2. The
+    projection of the whole reproduction (``--sims`` episodes of each column, AS and FI in
+    both square directions) divides the summed episode times by ``--workers`` (the pool
+    has no other overhead worth counting at this scale). ``projected_clarabel_s`` is the
+    same projection of the time inside Clarabel's own calls
+    (:func:`common.solver.solver_clock`: constructor and solve, not the adapter's Python):
+    as long as the decoder solves the same problems with Clarabel, no speed-up of the
+    Python side can go below it.
+    """
     grid, params = default_map(), Params()
     s1 = SCENARIOS["scenario1"]
     l10 = next(v for v in s1.variants if v.label == "l = 10")

@@ -1,29 +1,12 @@
 """Compression uncertainty: the per-cell bound h of Proposition 1, Eq. (bounds).
 
-For a cell ``j`` and every compressed cell ``i`` containing it (all abstractions
-received so far), Eq. (variance) gives ``|x_j - o_i| <= nu_i = sqrt(N_i V_i)``
-(Eq. (variance_ineq)), so ``max_i (o_i - nu_i) <= x_j <= min_i (o_i + nu_i)``
-(Eq. (x_bounds)) for the true map and for every valid estimate, and
-``h_j = min_i (nu_i + o_i) + min_i (nu_i - o_i)`` (Eq. (bounds_b)) is the width of
-that interval. Units: map values in [0, 1], ``h_j`` in the same units.
-
-Conventions (implemented here, relied on by the encoder and the action selector):
-
-* No information (a cell in no compressed cell, not observed): ``h_j = 1``
-  (interval [0, 1]). An exactly observed cell: ``h_j = 0``.
-* The interval is intersected with [0, 1] (from both sides) before the width is
-  taken, and ``h`` is clipped to [0, 1]; contradicting data (an empty interval) give 0.
-* Every compressed cell also bounds its members through its mean and the box
-  ``0 <= x <= 1``: ``x_j <= N_i m_i`` and ``x_j >= 1 - N_i (1 - m_i)`` with ``m_i`` the
-  true mean. This is the whole bound when the variance is not transmitted, and it
-  is intersected with the variance bound when it is (both are valid, so the
-  intersection is too; it is never wider than the paper's interval).
-* Quantised payloads (``mean_tol``, ``var_tol`` > 0, half quantisation steps): the true
-  mean ``m_i`` lies within ``mean_tol`` of ``o_i`` and the true spread about it is
-  ``V_i^true <= V_i + var_tol``, so ``|x_j - m_i| <= sqrt(N_i (V_i + var_tol))`` and
-  ``o_i - mean_tol - nu_i <= x_j <= o_i + mean_tol + nu_i`` with
-  ``nu_i = sqrt(N_i (V_i + var_tol))``; the mean/box bound uses ``o_i +- mean_tol``.
-  The interval therefore always contains the true map.
+Every compressed cell ``i`` containing cell ``j`` gives ``|x_j - o_i| <= nu_i =
+sqrt(N_i V_i)`` (Eq. (variance_ineq)), hence the interval Eq. (x_bounds) of the true map and
+of every valid estimate (:func:`uncertainty_interval`); ``h_j``, Eq. (bounds_b), is its
+width (:func:`uncertainty_bound`). The interval is widened for quantised payloads and cut
+by each group's mean and the box (:func:`member_bounds`), so it always contains the true
+map. Map values and ``h`` in [0, 1]; the encoder and the action selector rely on these
+conventions.
 """
 
 from __future__ import annotations
@@ -35,7 +18,17 @@ from common.constraints import Abstraction, ConstraintSet
 
 def member_bounds(ab: Abstraction) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(cells, lower, upper)``: the bound every member of ``ab`` gets from its compressed
-    cell (the variance bound of Eq. (x_bounds) widened as above, and the mean/box bound)."""
+    cell ``i``.
+
+    Mean/box bound: through its mean and ``0 <= x <= 1``, ``x_j <= N_i m_i`` and
+    ``x_j >= 1 - N_i (1 - m_i)``, ``m_i`` the true mean; the whole bound when the variance
+    is not transmitted. With the variance it is intersected with Eq. (x_bounds) (both are
+    valid, so the intersection is too, and never wider than the paper's interval).
+    Quantised payloads (``mean_tol``, ``var_tol`` > 0, half quantisation steps): ``m_i`` lies
+    within ``mean_tol`` of ``o_i`` and the true spread is at most ``V_i + var_tol``, so
+    ``o_i - mean_tol - nu_i <= x_j <= o_i + mean_tol + nu_i`` with ``nu_i = sqrt(N_i (V_i +
+    var_tol))``, and the mean/box bound uses ``o_i +- mean_tol``.
+    """
     g = ab.group
     size = ab.sizes[g].astype(np.float64)
     hi_mean = ab.mean[g] + ab.mean_tol
@@ -94,5 +87,10 @@ def bound_from_interval(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
 
 
 def uncertainty_bound(cs: ConstraintSet) -> np.ndarray:
-    """Eq. (bounds): the per-cell upper bound ``h_j`` (N,) of the compression uncertainty."""
+    """Eq. (bounds): the per-cell upper bound ``h_j`` (N,) of the compression uncertainty.
+
+    No information (a cell in no compressed cell, not observed) gives 1, an exactly
+    observed cell 0; the interval is intersected with [0, 1] before the width is taken,
+    ``h`` is clipped to [0, 1], and contradicting data (an empty interval) give 0.
+    """
     return bound_from_interval(*uncertainty_interval(cs))
