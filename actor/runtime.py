@@ -1,28 +1,10 @@
 """The Actor process loop: lockstep rounds over a bus, mirroring :func:`sim.episode.run_episode`.
 
-``run_actor`` is transport-free (Zenoh in ``tde actor``, the in-memory hub in
-tests). Protocol, round ``t`` (the simulator's loop, plus membership and a deadline):
-
-1. before round 0, wait up to ``join_timeout_s`` for the presence token
-   ``l/s/<id>`` of every configured Sensor (and declare the Actor's ``l/a``);
-2. ``active`` = configured Sensors whose token is alive, while ``t <= T``
-   (a Sensor that (re)joins is taken in at the next round; one that dies is
-   dropped without stalling the round);
-3. ``plan = logic.plan(t, active)``; if anyone is active, publish it on ``p``
-   and wait until every active Sensor's payload of round ``t`` was accepted,
-   every missing one is dead, or ``round_deadline_s`` passed; each uplink
-   message goes to ``logic.receive`` (late ones are STALE next round,
-   malformed ones are counted and logged with the sender's key, never
-   raised); then ``logic.close_round()``;
-4. ``advance`` and ``observe`` (the Actor's body is simulated on the mission
-   map, :class:`sim.world.World`), until the goal or ``max_actor_steps``;
-5. publish the done plan, flush, and wait (bounded by the round deadline) for every
-   Sensor's token to go: a Sensor flushes before it closes, so its last payload is in.
-
-Downlink bytes count one copy of each plan per active Sensor (as the
-simulator does); Zenoh-level bytes add the framing given by ``framing``. The
-result and the summary are built in :mod:`actor.runtime_report`, which also holds
-:class:`RoundTiming` and :class:`ActorRun` (importable from here as before).
+:func:`run_actor` is transport-free (Zenoh in ``tde actor``, the in-memory hub in tests):
+the simulator's loop plus membership (presence tokens) and a per-round deadline, the
+protocol of ``docs/runtime.md``, "Protocol". The result and the summary are built in
+:mod:`actor.runtime_report`, which also holds :class:`RoundTiming` and :class:`ActorRun`
+(importable from here as before).
 """
 
 from __future__ import annotations
@@ -349,6 +331,15 @@ def run_actor(mission: Mission, bus: Bus, *, stop: threading.Event | None = None
               baseline: bool = True, payload_log: PayloadLog | None = None,
               recovered: list[LoggedRound] | None = None) -> ActorRun:
     """Run the whole mission as the Actor on ``bus`` (the caller owns and closes it).
+
+    Round ``t``, after waiting up to ``join_timeout_s`` for every Sensor's presence token:
+    ``active`` = the Sensors whose token is alive, while ``t <= T``; the plan is published
+    on ``p`` and the Actor waits until every active Sensor's payload of round ``t`` was
+    accepted, every missing one is dead, or ``round_deadline_s`` passed (a late payload is
+    STALE next round; a malformed one is counted and logged, never raised); then
+    ``close_round``, ``advance``, ``observe``, until the goal or ``max_actor_steps``. At
+    the end it publishes the done plan, flushes and waits (bounded by the round deadline)
+    for every Sensor's token to go.
 
     The summary has every key of ``tde sim --json`` (``uninformed_cost`` from an
     in-process Uninformed run on the same map when ``baseline``) plus

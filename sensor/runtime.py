@@ -1,28 +1,11 @@
 """The Sensor process loop: :class:`~sensor.node.SensorNode` on a bus, until the mission ends.
 
-``run_sensor`` is transport-free (any :class:`~common.bus.Bus`: Zenoh in
-``tde sensor``, the in-memory hub in tests). Its steps:
-
-1. build the node logic exactly as :func:`sim.episode.sensor_fleet` does for
-   this Sensor id (same method, route, templates), so a lossless distributed
-   run gives the in-process result bit for bit;
-2. apply the mission's link budget for ``s/<id>`` through
-   :class:`common.link_model.ThrottledBus` (payload bits, per round and/or a
-   token bucket); with ``fit_templates`` the encoder only considers the
-   templates whose payload can pass the budget;
-3. declare the presence token ``l/s/<id>`` (after subscribing to the plans,
-   so an Actor that sees the token reaches the subscriber), then handle each
-   plan with :meth:`SensorNode.handle` (sense, encode, publish, move);
-4. stop on the Actor's done plan, on ``stop`` (SIGINT/SIGTERM in the CLI), when
-   the Actor's token ``l/a`` has been gone for ``actor_lost_s``, or when no Actor
-   appeared within ``join_timeout_s`` (after :func:`diagnose_after_s` without one, the
-   optional ``diagnose()`` says why: ``tde sensor`` probes its tls/ endpoints); flush
-   what is still held or queued before returning (no lost last message).
-
-Each round's compute time is the wall time from taking the plan out of the inbox to
-handing the payload to the bus (``tde bench round`` subtracts it). Bodies:
-:class:`sim.world.SimulatedSensorBody` (direct kinematics) or :class:`VehicleBody`, a
-MAVLink copter through :class:`~sensor.vehicle_link.VehicleLink` (lockstep: deterministic).
+:func:`run_sensor` is transport-free (any :class:`~common.bus.Bus`: Zenoh in ``tde sensor``,
+the in-memory hub in tests) and builds the node logic exactly as
+:func:`sim.episode.sensor_fleet` does, so a lossless distributed run gives the in-process
+result bit for bit. Bodies: :class:`sim.world.SimulatedSensorBody` (direct kinematics) or
+:class:`VehicleBody`, a MAVLink copter through :class:`~sensor.vehicle_link.VehicleLink`
+(lockstep: deterministic).
 """
 
 from __future__ import annotations
@@ -257,8 +240,20 @@ def run_sensor(
 ) -> SensorReport:
     """Serve the mission as Sensor ``sensor_id`` on ``bus`` with ``body`` until it ends.
 
-    The caller owns (and closes) ``bus``; everything published here is flushed
-    before returning. ``on_ready()`` is called once the presence token is out.
+    The steps: build the node logic as :func:`sim.episode.sensor_fleet` does for this id
+    (same method, route, templates) unless ``logic`` is given; apply the mission's link
+    budget for ``s/<id>`` through :class:`common.link_model.ThrottledBus` (with
+    ``fit_templates`` the encoder only considers templates whose payload can pass it);
+    declare the presence token ``l/s/<id>`` after subscribing to the plans (so an Actor
+    that sees the token reaches the subscriber), then handle each plan with
+    :meth:`SensorNode.handle` (sense, encode, publish, move). It stops on the Actor's done
+    plan, on ``stop`` (SIGINT/SIGTERM in the CLI), when the Actor's token ``l/a`` has been
+    gone for ``actor_lost_s``, or when no Actor appeared within ``join_timeout_s``. A
+    round's compute time is the wall time from taking the plan out of the inbox to handing
+    the payload to the bus (``tde bench round`` subtracts it).
+
+    The caller owns (and closes) ``bus``; everything published here, held or queued, is
+    flushed before returning. ``on_ready()`` is called once the presence token is out.
     ``diagnose()`` (``tde sensor``: a TLS probe of the connect endpoints) is called once,
     in a background thread, when no Actor has appeared for :func:`diagnose_after_s`;
     each line it yields is logged as a warning and kept in ``report.diagnosis``, unless
