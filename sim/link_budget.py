@@ -1,27 +1,11 @@
 """The link-budget experiment: r_cost and r_bits against the Sensors' uplink rate (issue 6).
 
-Bus-level model (default). The episodes of Scenario 1 with l = 10 (3 Sensors, the
-starts of ``sim.experiments.episode_starts``) run in-process as in
-:func:`sim.episode.run_episode`, with every Sensor's uplink passed through its own
-token bucket (:class:`common.link_model.TokenBucketLink`) on a virtual clock:
-
-* round ``t`` starts at ``tau_t = t * round_s`` (s): the Actor moves one cell per round,
-  and a round lasts ``round_s`` (the move), at least as long as the Actor waits;
-* every active Sensor answers the plan at once: its payload (8 x bytes, header
-  included) is offered to its bucket at ``tau_t``;
-* the bucket's departure time ``d`` decides: ``d - tau_t <= deadline_s``: on time,
-  the Actor uses it in round ``t``; later: LATE (it reaches the Actor in a later round,
-  which finds it STALE and never uses it, as the runtime does); a payload that would
-  wait more than ``max_delay_s`` in the queue, or is larger than the bucket, is
-  DROPPED (never sent);
-* rate ``r`` kbit/s (1000 bit/s), bucket ``burst_s * r`` bits (at least one header).
-
-r_cost = C(i) / C_max (C_max the Uninformed cost), Eq. (time_ratio); r_bits = B(i) /
-B_max(i), Eq. (bit_ratio), B the body bits the Actor accepted and B_max(i) those of the
-same episode with unlimited links (the reference row ``rate_kbps = null``).
-
-``--netns`` runs each (rate, episode) as real processes in network namespaces with
-``tbf`` shaping on each Sensor's interface (:mod:`sim.link_budget_netns`).
+Scenario 1 with l = 10 in-process, every Sensor's uplink through its own token bucket
+(:class:`common.link_model.TokenBucketLink`) on a virtual clock (:func:`run_link_episode`);
+``--netns`` runs real processes with ``tbf`` shaping instead (:mod:`sim.link_budget_netns`).
+r_cost is Eq. (time_ratio); r_bits is Eq. (bit_ratio) against the same episode with
+unlimited links (:func:`summarise`). Rates in kbit/s (1000 bit/s), times in s. The model
+and the measurements: ``docs/faults.md``, "The link budget".
 """
 
 from __future__ import annotations
@@ -53,6 +37,7 @@ class LinkSetup:
     burst_s: float = 0.1
 
     def budget(self) -> LinkBudget | None:
+        """Rate ``r`` in bit/s, a bucket of ``burst_s * r`` bits (at least one header)."""
         if self.rate_kbps is None:
             return None
         rate = 1000.0 * self.rate_kbps
@@ -77,7 +62,14 @@ class LinkEpisode:
 
 def run_link_episode(grid: GridMap, params: Params, starts: Sequence[Cell], setup: LinkSetup,
                      *, method_name: str = "tde") -> LinkEpisode:
-    """:func:`sim.episode.run_episode`'s loop with each Sensor's payloads through its bucket."""
+    """:func:`sim.episode.run_episode`'s loop with each Sensor's payloads through its bucket.
+
+    Round ``t`` starts at ``tau_t = t * round_s``: the Actor moves one cell per round, and
+    a round lasts ``round_s`` (the move), at least as long as the Actor waits. Every
+    active Sensor answers the plan at once: its payload (8 x bytes, header included) is
+    offered to its bucket at ``tau_t``, and the departure time ``d`` decides
+    (:func:`_on_time`).
+    """
     m = method(method_name)
     es = episode_setup(grid, params, m, list(starts), default_codebook())
     params, world, actor_bus, uplink, nodes, actor = (
@@ -112,7 +104,13 @@ def run_link_episode(grid: GridMap, params: Params, starts: Sequence[Cell], setu
 
 def _on_time(link: TokenBucketLink | None, nbytes: int, t: int, setup: LinkSetup,
              counts: dict[str, int]) -> bool:
-    """Offer one payload at the start of round ``t``; count it as on time, late or dropped."""
+    """Offer one payload at the start of round ``t``; count it as on time, late or dropped.
+
+    On time (``d - tau_t <= deadline_s``): the Actor uses it in round ``t``. Later: LATE
+    (it would reach the Actor in a later round, which finds it STALE, as the runtime
+    does). One that would wait more than ``max_delay_s`` in the queue, or is larger than
+    the bucket, is DROPPED (never sent).
+    """
     counts["offered_bits"] += 8 * nbytes
     if link is not None:
         now = t * setup.round_s
@@ -157,7 +155,13 @@ def run_link_budget(grid: GridMap, params: Params, rates_kbps: Sequence[float], 
 
 def summarise(rows: list[dict], rates_kbps: Sequence[float], c_max: float,
               setup: LinkSetup) -> dict:
-    """Per rate: r_cost, r_bits (95% CI), late and dropped payloads per round, success."""
+    """Per rate: r_cost, r_bits (95% CI), late and dropped payloads per round, success.
+
+    r_cost = C(i) / C_max (the Uninformed cost), Eq. (time_ratio); r_bits = B(i) / B_max(i),
+    Eq. (bit_ratio), with B the body bits the Actor accepted and B_max(i) those of the same
+    episode with unlimited links (the reference row ``rate_kbps = None``; 0 where that
+    episode sent nothing).
+    """
     ref = {r["sim"]: r["bits"] for r in rows if r["rate_kbps"] is None}
     out = []
     for rate in [*rates_kbps, None]:

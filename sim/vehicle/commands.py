@@ -1,26 +1,12 @@
 """What the simulated vehicle accepts: commands, mode changes, targets, parameter requests.
 
-Every COMMAND_LONG / COMMAND_INT addressed to this vehicle (``target_system`` 0 or its
-own, ``target_component`` 0 or its own) is answered with exactly one COMMAND_ACK:
-
-* ``MAV_RESULT_ACCEPTED``: executed;
-* ``MAV_RESULT_DENIED``: a parameter is invalid or out of range (NaN, bad mode number,
-  altitude outside (0, max_alt_m], a target outside the geofence, unknown message id, a
-  TDE_STEP past :data:`MAX_LOCKSTEP_MS`);
-* ``MAV_RESULT_FAILED``: valid, but not possible in the vehicle's state (arm in LAND,
-  takeoff when not armed, a target when not in GUIDED, ...);
-* ``MAV_RESULT_UNSUPPORTED``: unknown command id.
-
-A DENIED or FAILED result also goes out as a STATUSTEXT with the reason. A retry
-(``confirmation > 0``) of the last command from the same sender, with the same
-parameters, is acknowledged again without being executed twice.
-
-The mission protocol gets the answers of a vehicle that stores no missions
-(:mod:`sim.vehicle.missions`).
-
-SET_POSITION_TARGET_LOCAL_NED has no acknowledgement of its own: a refused target is
-counted (``stats.refused_targets``) and reported in a STATUSTEXT; MAV_CMD_DO_REPOSITION
-is the acknowledged way to send a target.
+Every COMMAND_LONG / COMMAND_INT addressed to this vehicle gets exactly one COMMAND_ACK:
+ACCEPTED (executed), DENIED (a parameter invalid or out of range), FAILED (valid, but not
+possible in the vehicle's state) or UNSUPPORTED (unknown command); DENIED and FAILED also
+go out as a STATUSTEXT with the reason. A COMMAND_LONG retry (``confirmation > 0``) of
+the sender's last command, same parameters, is acknowledged again without being executed
+twice. Commands and results in detail: ``docs/vehicle.md``, "The MAVLink interface"; the
+mission protocol is :mod:`sim.vehicle.missions`.
 """
 
 from __future__ import annotations
@@ -123,6 +109,7 @@ class CommandHandler:
         handler(conn, msg)
 
     def _for_me(self, target_system: int, target_component: int | None = None) -> bool:
+        """Addressed here: ``target_system`` 0 or ours, ``target_component`` 0 or ours."""
         cfg = self.v.config
         ok = target_system in (0, cfg.sysid) and target_component in (None, 0, cfg.compid)
         if not ok:
@@ -294,6 +281,9 @@ class CommandHandler:
                                 (msg.get_srcSystem(), msg.get_srcComponent())), reply)
 
     def _position_target(self, conn: Any, msg: Any) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED, which has no acknowledgement of its own: a refused
+        target is counted (``stats.refused_targets``) and reported in a STATUSTEXT;
+        MAV_CMD_DO_REPOSITION is the acknowledged way to send a target."""
         if not self._for_me(msg.target_system, msg.target_component):
             return
         reason = self._local_target_problem(msg)
