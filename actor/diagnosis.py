@@ -1,26 +1,10 @@
 """Where the Actor was misled: its planned path against the true map, round by round.
 
 Only the simulator (or a mission whose processes read the true map) can say this; the
-Actor itself never knows the true map. Per round ``t`` the planner priced the values
-``y`` (``xhat*_t``, or what ``plan_on`` makes of it: :mod:`actor.plan_values`) and
-planned ``pi*_t`` (Eq. (path)). A cell is *priced traversable* when ``y <= eps``
-(``P_eps`` of Eq. (cell_cost)) and *is* traversable when ``x <= eps`` on the true map.
-Counted per round, on ``pi*_t`` without the Actor's own cell:
-
-* ``false_free_sensor``: priced traversable, an obstacle in truth, and the price came
-  from Sensor data (a received abstraction covers the cell; the Actor has not seen it);
-* ``false_free_prior``: the same, for a cell no data covers (priced at the prior 0.5,
-  as an Uninformed Actor prices it);
-* ``false_blocked``: priced as an obstacle, free in truth (the planner crossed it
-  only because it found no other route);
-
-* ``sensor_cells``: cells whose price came from Sensor data (covered, not seen), right
-  or wrong: how far the data drew the plan;
-
-and, on the best path from ``p^A_t`` to the goal on the *true* map (Eq. (path) over
-``x``), ``hidden``: its cells that the planner priced as obstacles, free in truth: a
-route the data hid; ``excess``: how many cells longer ``pi*_t`` is than that best path
-(negative when the plan, ignorant of obstacles ahead, is shorter than any real route).
+Actor itself never knows the true map. Per round: the cells of ``pi*_t`` (Eq. (path))
+priced on the wrong side of ``eps`` (``P_eps`` of Eq. (cell_cost)) and how the plan
+compares with the best path on the true map (:class:`RoundDiagnosis`), in cells. What they
+showed: ``docs/design.md``, "Planning under compression uncertainty".
 """
 
 from __future__ import annotations
@@ -36,7 +20,27 @@ from common.grid import Cell
 
 @dataclass(frozen=True)
 class RoundDiagnosis:
-    """One round's counts (see the module docstring); cells, never costs."""
+    """One round's counts; cells, never costs.
+
+    The planner priced the values ``y`` (``xhat*_t``, or what ``plan_on`` makes of it:
+    :mod:`actor.plan_values`) and planned ``pi*_t``. A cell is *priced traversable* when
+    ``y <= eps`` and *is* traversable when ``x <= eps`` on the true map. Counted on
+    ``pi*_t`` without the Actor's own cell (``path_cells`` of them):
+
+    * ``false_free_sensor``: priced traversable, an obstacle in truth, and the price came
+      from Sensor data (a received abstraction covers the cell; the Actor has not seen it);
+    * ``false_free_prior``: the same, for a cell no Sensor data cover (priced as the Actor
+      prices unknown ground, as an Uninformed Actor does);
+    * ``false_blocked``: priced as an obstacle, free in truth (the planner crossed it
+      only because it found no other route);
+    * ``sensor_cells``: cells whose price came from Sensor data, right or wrong: how far
+      the data drew the plan.
+
+    On the best path from ``p^A_t`` to the goal on the *true* map (Eq. (path) over ``x``):
+    ``hidden``, its cells the planner priced as obstacles that are free in truth (a route
+    the data hid); ``excess``, how many cells longer ``pi*_t`` is than that path (negative
+    when the plan, ignorant of obstacles ahead, is shorter than any real route).
+    """
 
     t: int
     path_cells: int

@@ -1,26 +1,10 @@
 """``tde bench decoder``: our decoder against the direct whole-map model, in one run.
 
-The case: the 64 x 64 default map (:func:`common.maps.default_map`), 3 Sensors
-on seeded random walks of 60 king moves (one of the 8 neighbours or staying; 7 x 7
-windows that always fit on the map, a seeded random template from the default
-codebook at each step)
-and the Actor's exact 5 x 5 observations along a seeded walk from the paper's
-start towards its goal. Both modes: exact (the paper's model) and quantised
-(means and variances through the codec's 12-bit quantisers, half-step tolerances).
-
-Measured side by side: one full decode by :func:`common.decoder.decode` and by
-the direct model as a modeller would write it (cvxpy, one mean equality and one
-sum-of-squares bound per compressed cell over all N cells, solved by Clarabel;
-timed from model construction to solution), their ratio, and the ratio against
-Clarabel's own solve time on the direct model; the median encoder step (decode_with
-of all 10 templates at a Sensor's next position on its 20-step history, plus the
-uncertainty bound of each; 3 Sensors x 5 sampled steps; the decode of the history
-itself, which a running encoder has cached from its previous step, is done before
-the clock starts); the largest difference between the two answers.
-
-All of it runs in one process on one core: Clarabel's direct solver is
-single-threaded, and our dense algebra is small; run under
-``OPENBLAS_NUM_THREADS=1`` to pin BLAS too (the setting is printed).
+On a seeded case (:func:`build_case`), exact and quantised, side by side
+(:func:`measure_mode`): one full decode by :func:`common.decoder.decode` against the direct
+cvxpy + Clarabel model (:func:`direct_decode`), the median encoder step
+(:func:`encoder_steps`), and the largest difference between the two answers. All in one
+process on one core (:func:`run`). Measured figures: ``README.md``, "Benchmarks".
 """
 
 from __future__ import annotations
@@ -58,7 +42,15 @@ class BenchCase:
 
 
 def build_case(seed: int) -> BenchCase:
-    """The seeded scenario (positions and templates; values are attached per mode)."""
+    """The seeded scenario (positions and templates; values are attached per mode).
+
+    The 64 x 64 default map (:func:`common.maps.default_map`), 3 Sensors on seeded random
+    walks of 60 king moves (one of the 8 neighbours or staying; 7 x 7 windows that always
+    fit on the map, a seeded random template from the default codebook at each step), and
+    the Actor's exact 5 x 5 observations along a seeded walk from the paper's start
+    towards its goal. Exact mode is the paper's model; quantised mode puts means and
+    variances through the codec's 12-bit quantisers, with half-step tolerances.
+    """
     from common.codebook import default_codebook
     from common.maps import default_map
 
@@ -202,6 +194,10 @@ def encoder_steps(case: BenchCase, *, quantised: bool,
 
 
 def measure_mode(case: BenchCase, *, quantised: bool, repeats: int) -> dict[str, float]:
+    """One mode's figures: the median full decode, ours and the direct model's (timed from
+    model construction to solution), their ratio and the ratio against Clarabel's own
+    solve time on the direct model; the median encoder step (3 Sensors x 5 sampled
+    steps); the largest difference between the two answers."""
     from common.decoder import decode
 
     mode = "quantised" if quantised else "exact"
@@ -254,6 +250,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Both modes in one process on one core: Clarabel's direct solver is single-threaded
+    and our dense algebra is small; run under ``OPENBLAS_NUM_THREADS=1`` to pin BLAS too
+    (the setting is printed)."""
     import os
 
     from common.errors import UserError
