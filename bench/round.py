@@ -1,25 +1,10 @@
 """``tde bench round``: the distributed runtime's own cost, Actor + 3 Sensors as processes.
 
-One mission on loopback (``tde launch`` machinery, default map, ``--rounds``
-communicating rounds). Each Sensor dials the Actor through its own counting
-TCP relay (:class:`common.tcp_relay.TcpRelay`), so the bytes Zenoh really puts
-on the wire are measured, not estimated. Reported:
-
-* round overhead (ms): per communicating round, the Actor's wait from
-  publishing the plan to the last accepted payload, minus the slowest Sensor's
-  compute time for that round (plan taken from its inbox -> payload handed to
-  the bus; each Sensor reports it). Median over the rounds. It is what
-  messaging, wake-ups and scheduling add to a round; the Actor's own planning
-  happens outside that window.
-* wire overhead (bytes per Sensor message): TCP payload bytes that crossed the
-  Sensor -> Actor relays between the first plan's publication and the last
-  round's last arrival, divided by the messages in that window, minus the
-  mean Sensor payload (Zenoh framing: batch length, frame and push headers,
-  sequence number, key, payload length; keep-alives in the window included).
-* wire-to-payload ratio: those wire bytes over the payload bytes.
-
-Monotonic clock readings of the Actor and of the relays are comparable
-because CLOCK_MONOTONIC is system-wide on Linux.
+One mission on loopback (``tde launch`` machinery, the default map), each Sensor dialling
+the Actor through its own counting TCP relay (:class:`TimedRelay`), so the bytes Zenoh
+puts on the wire are measured, not estimated. Reported (:func:`_figures`): the round
+overhead in ms, the Zenoh bytes per Sensor message beyond its payload and the
+wire-to-payload ratio; measured values: ``docs/runtime.md``, "Benchmark: tde bench round".
 """
 
 from __future__ import annotations
@@ -122,6 +107,19 @@ def measure(args: argparse.Namespace, workdir: Path) -> dict[str, Any]:
 def _figures(summary: dict[str, Any], timing: list[dict[str, Any]],
              relays: dict[int, TimedRelay], workdir: Path, args: argparse.Namespace
              ) -> dict[str, Any]:
+    """The figures of one bench mission.
+
+    Round overhead (ms): per communicating round, the Actor's wait from publishing the plan
+    to the last accepted payload, minus the slowest Sensor's compute time for that round
+    (plan taken from its inbox -> payload handed to the bus; each Sensor reports it);
+    the median over the rounds. It is what messaging, wake-ups and scheduling add to a
+    round; the Actor's own planning happens outside that window. Wire overhead (bytes per
+    Sensor message): the TCP payload bytes that crossed the Sensor -> Actor relays between
+    the first plan's publication and the last round's last arrival, per message, minus the
+    mean Sensor payload (Zenoh framing, keep-alives in the window included). The Actor's
+    and the relays' monotonic clock readings are comparable because CLOCK_MONOTONIC is
+    system-wide on Linux.
+    """
     compute: dict[int, dict[int, float]] = {}
     payload = messages = 0
     for sid in relays:

@@ -1,25 +1,9 @@
 """The conformance suite every :class:`~common.bus.Bus` implementation must pass.
 
-A new Bus is checked by subclassing :class:`BusConformance` in a pytest file and
-implementing ``buses(n)``: a context manager yielding ``n`` connected buses, closed on
-exit. pytest collects the inherited ``test_*`` methods::
-
-    # test_my_bus.py
-    import contextlib
-    from common.bus_conformance import BusConformance, closing_all
-    from mypkg.bus import MyNetwork
-
-    class TestMyBus(BusConformance):
-        @contextlib.contextmanager
-        def buses(self, n):
-            net = MyNetwork()
-            with closing_all([net.bus(f"n{i}") for i in range(n)]) as buses:
-                yield buses
-
-Override ``settle()`` if subscriptions take time to propagate. Without pytest,
-``check_bus(factory)`` runs every check (``factory(n)`` as ``buses(n)`` above).
-Delivery may be asynchronous: every check waits (bounded) for the expected state
-instead of assuming it. A failed check raises AssertionError; pytest is not imported.
+Subclass :class:`BusConformance` in a pytest file (an example is in its docstring), or call
+:func:`check_bus` without pytest. Delivery may be asynchronous: every check waits (bounded)
+for the expected state instead of assuming it. A failed check raises AssertionError;
+pytest is not imported.
 """
 
 from __future__ import annotations
@@ -55,7 +39,25 @@ def collect(inbox: Inbox, n: int, timeout: float = WAIT_S) -> list[Message]:
 
 
 class BusConformance:
-    """Behaviour the node logic relies on; one implementation per subclass."""
+    """Behaviour the node logic relies on; one implementation per subclass.
+
+    Implement ``buses(n)``, a context manager yielding ``n`` connected buses, closed on
+    exit; pytest collects the inherited ``test_*`` methods::
+
+        # test_my_bus.py
+        import contextlib
+        from common.bus_conformance import BusConformance, closing_all
+        from mypkg.bus import MyNetwork
+
+        class TestMyBus(BusConformance):
+            @contextlib.contextmanager
+            def buses(self, n):
+                net = MyNetwork()
+                with closing_all([net.bus(f"n{i}") for i in range(n)]) as buses:
+                    yield buses
+
+    Override :meth:`settle` if subscriptions take time to propagate.
+    """
 
     def buses(self, n: int) -> contextlib.AbstractContextManager[list[Bus]]:
         raise NotImplementedError
@@ -153,6 +155,8 @@ def check_bus(
     settle: Callable[[], None] | None = None,
 ) -> None:
     """Run every check on the buses ``factory(n)`` yields; AssertionError at the first failure.
+
+    ``factory(n)`` is what :meth:`BusConformance.buses` would be.
 
     ``settle`` (no argument) is called where :meth:`BusConformance.settle` would be.
     """
