@@ -1,24 +1,11 @@
 """The Sensor's MAVLink 2 client: fly one (simulated or real) copter cell by cell.
 
-``VehicleLink`` waits for the vehicle's heartbeat, sets GUIDED, arms, takes off, and
-each round sends the round's target cell (any cell: ``sensor_speed`` s cells away is one
-setpoint) as ``MAV_CMD_DO_REPOSITION`` (COMMAND_INT, frame GLOBAL_RELATIVE_ALT_INT, the
-cell centre's latitude/longitude from :class:`~common.mavlink.geo.GeoFrame`), then waits
-for arrival with a timeout. Where the vehicle *is* always comes from its telemetry
-(LOCAL_POSITION_NED, else GLOBAL_POSITION_INT), never from the command; reading it (and
-the arrival test) are the pure functions of :mod:`sensor.vehicle_telemetry`.
-
-Failures: every command waits for its COMMAND_ACK (``ack_timeout`` wall seconds per
-attempt, ``retries`` resends with ``confirmation`` counting up) and raises
-:class:`CommandTimeoutError` or :class:`CommandRejectedError`. A move refused, timed out
-or cut off is no exception but a :class:`MoveResult`: its :class:`MoveOutcome`, the
-cell the telemetry gives and the elapsed vehicle time.
-
-Time. Move timeouts and ``elapsed`` are in *vehicle* seconds (from ``time_boot_ms``), so
-a mission behaves the same at any speed-up. With ``lockstep=True`` the link drives the
-vehicle's clock (``MAV_CMD_TDE_STEP``, ``lockstep_step_s`` per request): a run is then
-deterministic. A background thread sends a GCS HEARTBEAT every ``heartbeat_period`` wall
-seconds so the vehicle's failsafe stays quiet while the Sensor computes.
+:class:`VehicleLink` sets GUIDED, arms, takes off and flies each round's target cell as one
+setpoint; where the vehicle *is* always comes from its telemetry, never from the command
+(:mod:`sensor.vehicle_telemetry`). A command refused or unanswered raises; a missed move is
+data, a :class:`MoveResult`. Move timeouts are in vehicle seconds, so a mission behaves the
+same at any speed-up, and ``lockstep=True`` makes it deterministic. The API:
+``docs/vehicle.md``, "The Sensor's client".
 """
 
 from __future__ import annotations
@@ -54,7 +41,19 @@ log = logging.getLogger("tde.sensor.vehicle")
 
 
 class VehicleLink:
-    """A MAVLink 2 client for one vehicle (see the module docstring)."""
+    """A MAVLink 2 client for one vehicle.
+
+    Every command waits for its COMMAND_ACK (``ack_timeout`` wall seconds per attempt,
+    ``retries`` resends with ``confirmation`` counting up) and raises
+    :class:`CommandTimeoutError` or :class:`CommandRejectedError`; a move refused, timed
+    out or cut off is a :class:`MoveResult` (its :class:`MoveOutcome`, the cell the
+    telemetry gives, the elapsed vehicle time). Positions come from LOCAL_POSITION_NED,
+    else GLOBAL_POSITION_INT. Move timeouts and ``elapsed`` are vehicle seconds (from
+    ``time_boot_ms``); with ``lockstep=True`` the link drives the vehicle's clock
+    (``MAV_CMD_TDE_STEP``, ``lockstep_step_s`` per request). A background thread sends a
+    GCS HEARTBEAT every ``heartbeat_period`` wall seconds, so the vehicle's failsafe stays
+    quiet while the Sensor computes.
+    """
 
     def __init__(self, endpoint: str, *, sysid: int, geo: GeoFrame, compid: int = 1,
                  source_system: int = 255, source_component: int = 190,
@@ -367,6 +366,10 @@ class VehicleLink:
 
     def goto_cell(self, cell: Cell, timeout: float = 30.0) -> MoveResult:
         """Fly to the centre of ``cell`` at the takeoff altitude; wait (vehicle seconds).
+
+        Any cell (``sensor_speed`` s cells away is one setpoint): ``MAV_CMD_DO_REPOSITION``
+        as COMMAND_INT, frame GLOBAL_RELATIVE_ALT_INT, at the cell centre's
+        latitude/longitude from :class:`~common.mavlink.geo.GeoFrame`.
 
         On TIMEOUT the vehicle keeps flying towards ``cell`` until the next command."""
         _, _, d = self.wait_position()

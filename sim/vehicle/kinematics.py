@@ -1,24 +1,11 @@
 """Simple multicopter kinematics and flight modes, in metres and seconds (pure).
 
-Point-mass model in local NED (see :mod:`common.mavlink.geo`): every physics step
-of ``dt`` seconds the vehicle picks, for the horizontal and the vertical distance
-``d`` to its target separately, the largest speed from which it can still stop
-exactly on the target, ``min(v_max, sqrt((a dt / 2)^2 + 2 a d) - a dt / 2, d / dt)``
-(the discrete-time braking profile of the integrator below, so it never overshoots a
-target it approaches head-on; separate horizontal, climb and descent limits), then
-changes its velocity towards that by at most ``a dt`` (the acceleration limit holds
-for the horizontal and the vertical velocity change separately), and integrates
-position semi-implicitly (``p += v_new dt``). When it is within ``arrive_tol_m`` of
-the target and slow enough to stop in one step it snaps onto the target with zero
-velocity, so each target is reached after a deterministic, finite number of steps.
-
-Flight modes follow ArduPilot Copter's custom mode numbers (``CopterMode``, defined in
-:mod:`common.mavlink.protocol`).
-The flight logic is a set of pure transition functions over the frozen
-:class:`CopterState`; a refused transition returns a :class:`Refusal` that the
-MAVLink shim turns into a COMMAND_ACK result.
-
-No transport, no clock, no randomness here.
+A point mass in local NED (:mod:`common.mavlink.geo`) that brakes exactly onto its target
+(:func:`step_towards`), and ArduPilot Copter's flight modes (``CopterMode``, from
+:mod:`common.mavlink.protocol`) as pure transition functions over the frozen
+:class:`CopterState`; a refused transition returns a :class:`Refusal` that the MAVLink shim
+turns into a COMMAND_ACK result. The model and the modes' rules: ``docs/vehicle.md``,
+"Kinematics and flight modes". No transport, no clock, no randomness here.
 """
 
 from __future__ import annotations
@@ -126,7 +113,17 @@ def _limited_change(want: Vec3, have: Vec3, cap: float) -> Vec3:
 def step_towards(
     state: KinematicState, target: Vec3, limits: KinematicLimits, dt: float
 ) -> KinematicState:
-    """One physics step of ``dt`` seconds towards ``target`` (see the module docstring)."""
+    """One physics step of ``dt`` seconds towards ``target``.
+
+    For the horizontal and the vertical distance to the target separately, the largest
+    speed from which the vehicle can still stop exactly on it (:func:`stopping_speed`,
+    with separate horizontal, climb and descent limits, so a head-on approach never
+    overshoots); the velocity changes towards that by at most ``a dt``, horizontally and
+    vertically separately, and the position integrates semi-implicitly (``p += v_new dt``).
+    Within ``arrive_tol_m`` of the target and slow enough to stop in one step, the vehicle
+    snaps onto it with zero velocity, so each target is reached after a deterministic,
+    finite number of steps.
+    """
     want = desired_velocity(state.position, target, limits, dt)
     cap = limits.max_accel_mps2 * dt
     dv = _limited_change(want, state.velocity, cap)
