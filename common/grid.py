@@ -1,24 +1,11 @@
 """Grid maps and the one coordinate convention used everywhere in tde.
 
-Coordinates
------------
-A cell is ``(row, col)``, both 0-based integers. ``row`` grows downwards
-(southwards, the image convention), ``col`` grows to the right (eastwards).
-The paper's start ``(6, 29)`` and goal ``(43, 25)`` are read the same way:
-row 6, column 29. A map of ``height`` rows and ``width`` columns stores its
-values in a ``(height, width)`` numpy array ``values[row, col]``.
-
-The flat index of a cell, the paper's ``j`` in ``x in [0,1]^N``, is
-``j = row * width + col`` (row-major), so ``values.ravel()[j]`` is ``x_j``.
-
-Windows
--------
-A robot at ``p`` observes the ``h x w`` window centred on it: rows
-``p.row - h//2 .. p.row + h//2`` and the same for columns (odd sizes). The
-window-local index of an in-window cell is ``q = (row - r0) * w + (col - c0)``
-(row-major inside the window), which is how compression templates name cells.
-
-Values are traversability in [0, 1]: 1 is not traversable, 0 is free.
+A cell is ``(row, col)``, 0-based; ``row`` grows downwards (southwards, the image
+convention), ``col`` to the right (eastwards): the paper's start ``(6, 29)`` is row 6,
+column 29. A map stores ``values[row, col]`` in a ``(height, width)`` array, traversability
+in [0, 1] (1 = not traversable, 0 = free). The flat index, the paper's ``j`` in
+``x in [0,1]^N``, is ``j = row * width + col`` (row-major), so ``values.ravel()[j]`` is
+``x_j``. A robot observes the odd-sized window centred on it (:func:`window_indices`).
 """
 
 from __future__ import annotations
@@ -113,7 +100,10 @@ def window_indices(center: Cell, size: tuple[int, int], shape: tuple[int, int]) 
     """Flat map indices of the ``(h, w)`` window centred on ``center``.
 
     Returns an int64 array of length ``h * w`` in window-local row-major order;
-    cells that fall off the map are ``-1``.
+    cells that fall off the map are ``-1``. The window is rows ``center.row - h//2 ..
+    center.row + h//2`` and the same for columns (odd sizes); an in-window cell's local
+    index is ``q = (row - r0) * w + (col - c0)``, ``(r0, c0)`` the :func:`window_origin`,
+    which is how compression templates name cells.
     """
     h, w = size
     H, W = shape

@@ -1,23 +1,9 @@
 """Building ``zenoh.Config`` for the Actor, the Sensors and an optional router.
 
-Layers, later ones win (a layered, typed config):
-
-1. house defaults for a deterministic start, applied only where the file
-   leaves the key unset (null): multicast scouting off, scouting delay 100 ms
-   (``open()`` waits that long at most for its connections), connect retry
-   ``period_init_ms`` 100 / ``period_max_ms`` 200 (a peer started before its
-   listener reconnects in ~0.1 s instead of ~4 s), and a fresh unique ``id``;
-2. a json5 file (``deploy/actor.json5`` ...), if given;
-3. the fields of :class:`ZenohSettings` that are set (not None): mode,
-   endpoints, lease, id, link-budget knobs;
-4. raw ``extra`` key/value pairs (zenoh's own key paths, Python values).
-
-Every failure (missing or malformed file, unknown key, bad value) raises
+A layered, typed config (:func:`make_config`): house defaults for a deterministic start <
+a json5 file (``deploy/actor.json5`` ...) < :class:`ZenohSettings` < raw ``extra`` key
+paths. Every failure (missing or malformed file, unknown key, bad value) raises
 :class:`ZenohConfigError` naming the file or the key.
-
-Wire facts measured on zenoh 1.10.2 over TCP (see ``common/zenoh_bus.py``):
-the sequence-number resolution sets the per-batch SN varint, 4 bytes for
-``"32bit"`` (zenoh's default), 2 for ``"16bit"``, 1 for ``"8bit"``.
 """
 
 from __future__ import annotations
@@ -61,6 +47,8 @@ class ZenohSettings:
     node announces, i.e. how long a frozen copy of *this* node stays alive for
     the others); ``tx_batch_size`` bytes; ``tx_queue_size`` batches per
     priority queue; ``tcp_sndbuf``/``tcp_rcvbuf`` bytes of kernel socket buffer.
+    ``sn_resolution`` sets the per-batch sequence-number varint: 4 bytes for ``"32bit"``
+    (zenoh's default), 2 for ``"16bit"``, 1 for ``"8bit"``.
     """
 
     mode: str | None = None
@@ -166,7 +154,17 @@ def make_config(
     path: str | Path | None = None,
     extra: Mapping[str, Any] | None = None,
 ) -> zenoh.Config:
-    """A ``zenoh.Config``: house defaults < json5 file ``path`` < ``settings`` < ``extra``."""
+    """A ``zenoh.Config``: house defaults < json5 file ``path`` < ``settings`` < ``extra``.
+
+    1. :data:`HOUSE_DEFAULTS`, only where the file leaves the key unset (null): multicast
+       scouting off, scouting delay 100 ms (``open()`` waits that long at most for its
+       connections), connect retry ``period_init_ms`` 100 / ``period_max_ms`` 200 (a peer
+       started before its listener reconnects quickly), and a fresh unique ``id``;
+    2. the json5 file ``path``, if given;
+    3. the fields of ``settings`` that are set (not None): mode, endpoints, lease, id,
+       link-budget knobs;
+    4. ``extra``: zenoh's own key paths with Python values.
+    """
     origin = str(path) if path is not None else "zenoh config"
     config = load_file(path) if path is not None else zenoh.Config()
     _apply_house_defaults(config, origin)
