@@ -1,22 +1,10 @@
 """The bandwidth model of a Sensor-to-Actor link: a token bucket plus a per-round bit budget.
 
-Pure and deterministic: time is whatever the injected ``clock`` (or the
-``now`` argument) says, in seconds; sizes are payload bits (8 x the bytes the
-node logic publishes; Zenoh's framing is counted apart, see
-``common/zenoh_bus.py``). Nothing here sleeps except the real-time
+Pure and deterministic (:class:`TokenBucketLink`, the arithmetic in its docstring): time is
+whatever the injected ``clock`` (or the ``now`` argument) says, in seconds; sizes are
+payload bits (8 x the bytes the node logic publishes; Zenoh's framing is counted apart,
+:func:`common.zenoh_bus.framing_bytes`). Nothing here sleeps except the real-time
 :class:`ThreadScheduler` that the distributed runtime uses.
-
-Token bucket (a shaper, FIFO): the bucket holds at most ``burst_bits`` tokens
-and fills at ``rate_bps``; it starts full. A payload of L bits offered at time
-a leaves at the first time d >= max(a, previous departure) at which the bucket
-holds L tokens, then L tokens are taken. With level T at s = max(a, d_prev):
-
-    d = s                        if T >= L
-    d = s + (L - T) / rate_bps   otherwise
-
-A payload is dropped, and takes nothing, if L > burst_bits (it can never
-conform), if d - a > ``max_delay_s`` (the queue is too long), or if it would
-take the round's total past ``bits_per_round``.
 """
 
 from __future__ import annotations
@@ -102,7 +90,20 @@ class LinkCounters:
 
 
 class TokenBucketLink:
-    """One link's shaper and accounts (see the module docstring for the arithmetic)."""
+    """One link's shaper and accounts.
+
+    Token bucket (a shaper, FIFO): the bucket holds at most ``burst_bits`` tokens and fills
+    at ``rate_bps``; it starts full. A payload of L bits offered at time a leaves at the
+    first time d >= max(a, previous departure) at which the bucket holds L tokens, then L
+    tokens are taken. With level T at s = max(a, d_prev)::
+
+        d = s                        if T >= L
+        d = s + (L - T) / rate_bps   otherwise
+
+    A payload is dropped, and takes nothing, if L > burst_bits (it can never conform), if
+    d - a > ``max_delay_s`` (the queue is too long), or if it would take the round's total
+    past ``bits_per_round``.
+    """
 
     def __init__(
         self, budget: LinkBudget, clock: Clock = time.monotonic, *, history_s: float = 60.0

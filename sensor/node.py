@@ -1,22 +1,12 @@
 """A Sensor's per-round behaviour (node logic), the same in the simulator and the Zenoh peer.
 
-Each round ``t`` the Sensor, at ``p^s_t`` (where its body really is: the
-simulated world, or the vehicle's telemetry):
-
-1. reads the Actor's plan of round ``t`` (path pi*_t, its action u^s_t);
-2. senses its 7 x 7 window and records it (x~);
-3. turns pi*_t into the weights W_t (Eq. (path_weights), the "Path Converter"),
-   runs the encoder (Eq. (encoder)) and publishes the bit-exact payload;
-4. adds the sent abstraction to its own constraint set C^s_t;
-5. picks its next cell: the Actor's action (central selection, Scenario 1),
-   its own value iteration on its own uncertainty (single Sensor,
-   Scenario 2), or the next cell of a predefined path (AS and FI baselines).
-
-An action moves ``sensor_speed`` cells (``Params``; 1 in the paper). A move
-that would leave the valid Sensor area (the 7 x 7 view must fit on the map)
-is replaced by STAY (:func:`common.action_selector.apply_sensor_move`, the
-rule the Actor predicts with). :class:`SensorLogic` holds no transport;
-:class:`SensorNode` binds it to a :class:`~common.bus.Bus` and a body.
+Each round (:meth:`SensorLogic.step`) the Sensor senses, turns the Actor's path into the
+weights W_t (Eq. (path_weights), the "Path Converter"), encodes (Eq. (encoder)), keeps what
+it sent in its own ``C^s_t`` and picks its next cell; an action moves ``sensor_speed``
+cells, and one that would leave the valid area is a STAY
+(:func:`common.action_selector.apply_sensor_move`, the rule the Actor predicts with).
+:class:`SensorLogic` holds no transport; :class:`SensorNode` binds it to a
+:class:`~common.bus.Bus` and a body.
 """
 
 from __future__ import annotations
@@ -91,7 +81,15 @@ class SensorLogic:
         self.last_round = -1
 
     def step(self, plan: PlanMessage, position: Cell, window_values: np.ndarray) -> SensorStep:
-        """One round at ``position`` (the body's real position) given the plan of round t."""
+        """One round at ``position`` (the body's real position) given the plan of round t.
+
+        At ``p^s_t`` (where the body really is: the simulated world, or the vehicle's
+        telemetry) the Sensor records its window (x~), turns the plan's pi*_t into W_t, runs
+        the encoder and adds the chosen abstraction to its own C^s_t; its next cell is the
+        Actor's action (central selection, Scenario 1), its own value iteration on its own
+        uncertainty (single Sensor, Scenario 2), or the next cell of a predefined route (AS
+        and FI). Publishing the payload is :class:`SensorNode`'s.
+        """
         enc = self.encoder
         enc.observe(position, window_values)
         weights = path_weights(plan.path, self.map_shape, v=self.params.v)
