@@ -1,21 +1,11 @@
 """The mission TOML shared by the Actor, every Sensor and ``tde launch``, validated up front.
 
-One file describes a whole distributed mission: the map, the paper parameters
-(``[params]``, which ``tde sim --config`` reads too), the method, the Sensors
-with their starts and link budgets, the round deadline, the network and the
-optional vehicles. Every process loads the same file plus the same
-command-line overrides (:meth:`Mission.override`), so they agree without
-talking. Every fault raises :class:`MissionError` naming the file, the table
-and the field. The format, field by field: docs/runtime.md ("The mission
-file") and the annotated example deploy/mission.toml.
-
-Tables: ``[mission]`` (method, direction, seed, sensors, map, map_size, map_unknown,
-round_deadline_s, join_timeout_s, actor_lost_s, inbox_capacity),
-``[params]``, ``[network]`` (actor_listen, sensor_connect, lease_ms),
-``[link]`` (rate_bps + burst_bits, bits_per_round, max_delay_s,
-fit_templates), ``[[sensor]]`` (id, start, link: overrides [link] field by
-field) and ``[vehicles]``. Link budgets count payload bits: 8 x the bytes a
-Sensor publishes, header included; Zenoh's framing is counted apart.
+One file describes a whole distributed mission (map, ``[params]``, method, Sensors with
+their starts and link budgets, deadlines, network, vehicles). Every process loads the same
+file plus the same command-line overrides (:meth:`Mission.override`), so they agree
+without talking. Every fault raises :class:`MissionError` naming the file, the table and
+the field. The format, field by field: ``docs/runtime.md`` ("The mission file") and the
+annotated example ``deploy/mission.toml``.
 """
 
 from __future__ import annotations
@@ -27,6 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from common.grid import Cell, GridMap, window_fits
+from common.methods import METHOD_NAMES, SINGLE_SENSOR_METHODS
 from common.mission_fields import MissionError, _only, _Reader, _table, _toml_value
 from common.mission_tables import (
     MAX_SENSORS,
@@ -45,8 +36,7 @@ from common.tomlfile import read_toml
 if TYPE_CHECKING:
     from common.mavlink.geo import GeoFrame
 
-METHODS = ("uninformed", "tde", "greedy", "tde-single", "as", "fi")
-SINGLE_SENSOR_METHODS = ("tde-single", "as", "fi")
+METHODS = METHOD_NAMES
 __all__ = [
     "MAX_SENSORS",
     "METHODS",
@@ -64,7 +54,16 @@ __all__ = [
 
 @dataclass(frozen=True, kw_only=True)
 class Mission:
-    """A validated mission (see the module docstring for the file format)."""
+    """A validated mission (the file format: ``docs/runtime.md``, "The mission file").
+
+    Tables: ``[mission]`` (method, direction, seed, sensors, map, map_size, map_unknown,
+    round_deadline_s, join_timeout_s, actor_lost_s, inbox_capacity), ``[params]``
+    (:class:`common.params.Params`, which ``tde sim --config`` reads too), ``[network]``
+    (actor_listen, sensor_connect, lease_ms), ``[link]`` (rate_bps + burst_bits,
+    bits_per_round, max_delay_s, fit_templates), ``[[sensor]]`` (id, start, link:
+    overrides [link] field by field) and ``[vehicles]``. Link budgets count payload bits:
+    8 x the bytes a Sensor publishes, header included; Zenoh's framing is counted apart.
+    """
 
     source: str = "<defaults>"
     base_dir: Path = field(default_factory=Path.cwd)
@@ -108,7 +107,7 @@ class Mission:
 
     def run_params(self) -> Params:
         """The parameters the nodes run with (the method decides whether V is transmitted)."""
-        from sim.methods import method
+        from common.methods import method
 
         return self.params.replace(transmit_variance=method(self.method).transmit_variance)
 
@@ -226,7 +225,7 @@ _TOP_KEYS = {"mission", "params", "network", "link", "sensor", "vehicles"}
 
 
 def load_mission(path: str | Path) -> Mission:
-    """Read and validate a mission TOML file (see the module docstring)."""
+    """Read and validate a mission TOML file (format: :class:`Mission`); MissionError."""
     p = Path(path)
     data = read_toml(p, MissionError, what="mission file")
     return mission_from_mapping(data, source=str(p), base_dir=p.resolve().parent)

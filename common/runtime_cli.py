@@ -1,21 +1,11 @@
 """``tde actor``, ``tde sensor`` and ``tde launch``: the distributed runtime's commands.
 
-Each node is its own OS process with its own Zenoh session in peer mode. The
-mission TOML (common/mission.py) is shared; ``--seed``, ``--sensors``,
-``--method``, ``--l`` and ``--set KEY=VALUE`` override it the same way in
-every process. Endpoints: the mission's ``[network]`` table, or a Zenoh json5
-file (``--zenoh-config deploy/actor.json5``), either overridden by
-``--listen`` / ``--connect``.
-
-Machine-readable lines (``--ready-lines``, what ``tde launch`` reads from a
-child's stdout): ``READY actor ENDPOINT...``, ``READY sensor ID``,
-``ROUND t ACTIVE ACCEPTED ROW COL``, ``DONE``.
-
-Exit status: 0 the mission ended (goal or step cap; a Sensor: done plan or
-signal), 2 bad input (message on stderr), 3 interrupted (Actor) or the
-Actor was lost (Sensor).
-
-Also runnable without the ``tde`` entry point: ``python -m common.runtime_cli actor ...``.
+Each node is its own OS process with its own Zenoh session in peer mode; all read the same
+mission TOML (:mod:`common.mission`) with the same overrides. Exit status: 0 the mission
+ended (goal or step cap; a Sensor: done plan or signal), 2 bad input (message on stderr),
+3 interrupted (Actor) or the Actor was lost (Sensor). Flags, endpoints and the
+``--ready-lines`` protocol: ``docs/runtime.md``, "Commands". Also runnable without the
+``tde`` entry point: ``python -m common.runtime_cli actor ...``.
 """
 
 from __future__ import annotations
