@@ -1,21 +1,10 @@
 """Grid maps from files, resampling, and the built-in default terrain map.
 
-Every loader returns a :class:`common.grid.GridMap` (values in [0, 1], 1 = not
-traversable) whose row 0 is the first row of the file (the top of the image);
-every fault in a file raises :class:`common.grid.MapError` naming the file.
-
-Formats (:func:`load_map` dispatches on the extension, case-insensitive):
-
-* ``.yaml`` / ``.yml``: ROS ``map_server`` YAML plus a PGM image (P5 binary with
-  maxval <= 255 or 16-bit, or P2 ASCII). Occupancy ``p = (maxval - pixel) / maxval``
-  (``negate: 0``) or ``pixel / maxval`` (``negate: 1``); ``p > occupied_thresh``
-  -> 1.0, ``p < free_thresh`` -> 0.0, otherwise ``unknown`` (trinary, the default
-  mode) or ``(p - free_thresh) / (occupied_thresh - free_thresh)`` (scale). In raw
-  mode the (negated) pixel is the occupancy in percent: 0..100 -> pixel / 100,
-  255 -> ``unknown``. ``resolution`` and ``origin`` are checked but not kept: a
-  GridMap is in cells, not metres.
-* ``.map``: Moving AI benchmark grid; ``. G S`` free (0.0), ``@ O T W`` blocked (1.0).
-* ``.npy``: a 2-D bool or real array with values in [0, 1].
+Every loader returns a :class:`common.grid.GridMap` (values in [0, 1], 1 = not traversable)
+whose row 0 is the first row of the file (the top of the image); every fault in a file
+raises :class:`common.grid.MapError` naming the file. :func:`load_map` dispatches on the
+extension: ROS ``map_server`` YAML + PGM (:mod:`common.ros_map`), Moving AI ``.map``, or
+``.npy``.
 """
 
 from __future__ import annotations
@@ -49,7 +38,7 @@ _EARTH_RADIUS_M = 6_371_000.0
 def load_map(
     path: str | Path, *, size: tuple[int, int] | None = None, unknown: float = 0.5
 ) -> GridMap:
-    """Load a map file by extension (``.yaml``/``.yml``, ``.map``, ``.npy``).
+    """Load a map file by extension (``.yaml``/``.yml``, ``.map``, ``.npy``; case-insensitive).
 
     ``size = (rows, cols)`` resamples the result by area-weighted block means
     (:func:`resample`); ``unknown`` is the value of unknown ROS cells.
@@ -74,7 +63,10 @@ def load_map(
 
 # -- Moving AI -------------------------------------------------------------------
 def load_movingai_map(path: str | Path) -> GridMap:
-    """Load a Moving AI ``.map`` grid (header ``type octile``, ``height``, ``width``, ``map``)."""
+    """Load a Moving AI ``.map`` grid (header ``type octile``, ``height``, ``width``, ``map``).
+
+    ``. G S`` are free (0.0), ``@ O T W`` blocked (1.0); any other character is a MapError.
+    """
     path = Path(path)
     lines = _read_text(path, "Moving AI map").splitlines()
     if len(lines) < 4:

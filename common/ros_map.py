@@ -65,7 +65,9 @@ def load_ros_map(yaml_path: str | Path, *, unknown: float = 0.5) -> GridMap:
     """Load a ROS ``map_server`` map: the YAML file and the PGM image it names.
 
     The image path is relative to the YAML file's folder (absolute paths are
-    kept). See the module docstring for the occupancy semantics.
+    kept). See the module docstring for the occupancy semantics; in raw mode pixels
+    0..100 give pixel / 100 and 255 gives ``unknown``. ``resolution`` and ``origin`` are
+    checked but not kept: a GridMap is in cells, not metres.
     """
     yaml_path = Path(yaml_path)
     if isinstance(unknown, bool) or not isinstance(unknown, int | float) or not 0 <= unknown <= 1:

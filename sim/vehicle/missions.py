@@ -1,20 +1,10 @@
 """The MAVLink mission protocol, answered by a vehicle that stores no missions.
 
 The simulated vehicle is flown with GUIDED targets (DO_REPOSITION,
-SET_POSITION_TARGET_LOCAL_NED), not with uploaded missions, but a ground station asks
-for the mission on connect (MAVProxy's ``wp list``) and would wait forever without an
-answer. So, for every ``mission_type`` (mission, fence, rally):
-
-* MISSION_REQUEST_LIST -> MISSION_COUNT with ``count = 0`` (nothing stored);
-* MISSION_REQUEST / MISSION_REQUEST_INT -> MISSION_ACK MAV_MISSION_INVALID_SEQUENCE
-  (there is no item to send);
-* MISSION_CLEAR_ALL -> MISSION_ACK MAV_MISSION_ACCEPTED (the stored mission is empty,
-  so clearing it succeeds);
-* MISSION_COUNT (the start of an upload), MISSION_ITEM, MISSION_ITEM_INT -> MISSION_ACK
-  MAV_MISSION_UNSUPPORTED and a STATUSTEXT saying that missions are not supported and
-  GUIDED targets are.
-
-Replies go back on the endpoint the request came in on, addressed to its sender.
+SET_POSITION_TARGET_LOCAL_NED), not with uploaded missions, but a ground station asks for
+the mission on connect (MAVProxy's ``wp list``) and would wait forever without an answer:
+:class:`MissionProtocol` answers as an empty store that refuses uploads, for every
+``mission_type`` (``docs/vehicle.md``, "The MAVLink interface").
 """
 
 from __future__ import annotations
@@ -32,9 +22,21 @@ UNSUPPORTED_TEXT = ("Missions are not supported: fly GUIDED targets "
 
 
 class MissionProtocol:
-    """Answers to the mission protocol (see the module docstring). ``for_me(system,
-    component)`` says whether a message is addressed to this vehicle (and counts it when
-    it is not)."""
+    """Answers to the mission protocol, for every ``mission_type`` (mission, fence, rally).
+
+    * MISSION_REQUEST_LIST -> MISSION_COUNT with ``count = 0`` (nothing stored);
+    * MISSION_REQUEST / MISSION_REQUEST_INT -> MISSION_ACK MAV_MISSION_INVALID_SEQUENCE
+      (there is no item to send);
+    * MISSION_CLEAR_ALL -> MISSION_ACK MAV_MISSION_ACCEPTED (the stored mission is empty,
+      so clearing it succeeds);
+    * MISSION_COUNT (the start of an upload), MISSION_ITEM, MISSION_ITEM_INT -> MISSION_ACK
+      MAV_MISSION_UNSUPPORTED and a STATUSTEXT saying that missions are not supported and
+      GUIDED targets are.
+
+    Replies go back on the endpoint the request came in on, addressed to its sender.
+    ``for_me(system, component)`` says whether a message is addressed to this vehicle (and
+    counts it when it is not).
+    """
 
     def __init__(self, vehicle: Vehicle, for_me: Callable[[int, int], bool]) -> None:
         self.v = vehicle
