@@ -1,19 +1,11 @@
 """Crash recovery of the Actor: replay its payload log through the node logic.
 
-A restarted Actor (``tde actor --log FILE`` with an existing log) re-runs every
-closed round of the log exactly as the live loop ran it: ``plan(t, active)`` with
-the logged active Sensors, ``receive`` of each logged payload in the logged order,
-``close_round``, ``advance``, ``observe`` (the Actor's own observations are
-re-derived from the mission map at the recomputed positions). The node logic is
-deterministic, so the state after the replay is the state before the crash; the
-position logged at each round's end is checked against the replayed one
-(:class:`ReplayError` if they differ: the log is not of this mission or this code).
-
-A round that was begun but not closed (the crash came while waiting for payloads)
-is resumed live: its plan is recomputed and published again, its logged payloads are
-taken as already accepted, and the Actor waits for the others. A Sensor that had
-answered that plan ignores it the second time (it has done that round); if its
-payload reached the Actor but not the log, the round waits for it until the deadline.
+A restarted Actor (``tde actor --log FILE`` with an existing log) re-runs every closed round
+of the log as the live loop ran it (:func:`replay_rounds`); the node logic is deterministic,
+so the state after the replay is the state before the crash, and a round's logged position
+that differs from the replayed one is a :class:`ReplayError`. A round begun but not closed
+is resumed live (:func:`resume_open_round`). The guarantees: ``docs/faults.md``, "The
+Actor's payload log".
 """
 
 from __future__ import annotations
@@ -88,7 +80,14 @@ def _feed(rt: ActorRuntime, lr: LoggedRound) -> dict[int, float]:
 
 def replay_rounds(rt: ActorRuntime, rounds_log: list[LoggedRound], records: list[RoundRecord]
                   ) -> tuple[int, LoggedRound | None, set[int]]:
-    """Re-run the closed rounds; (next round, the open round or None, last active set)."""
+    """Re-run the closed rounds; (next round, the open round or None, last active set).
+
+    Per round: ``plan(t, active)`` with the logged active Sensors, ``receive`` of each
+    logged payload in the logged order, ``close_round``, ``advance``, ``observe`` (the
+    Actor's own observations re-derived from the mission map at the recomputed positions).
+    The position logged at each round's end is checked against the replayed one
+    (:class:`ReplayError` if they differ: the log is not of this mission or this code).
+    """
     from actor.runtime import RoundTiming
 
     logic, started = rt.logic, time.perf_counter()
@@ -127,7 +126,13 @@ def replay_rounds(rt: ActorRuntime, rounds_log: list[LoggedRound], records: list
 
 
 def resume_open_round(rt: ActorRuntime, lr: LoggedRound, timing: RoundTiming) -> None:
-    """Take the open round's logged payloads as accepted before waiting for the others."""
+    """Take the open round's logged payloads as accepted before waiting for the others.
+
+    The open round (the crash came while waiting for payloads) has its plan recomputed and
+    published again. A Sensor that had answered that plan sends the same payload again
+    (:meth:`sensor.node.SensorNode.handle`), so the round gets it; a copy already in the log
+    is counted as a duplicate.
+    """
     timing.arrivals.update(_feed(rt, lr))
 
 

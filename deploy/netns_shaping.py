@@ -1,20 +1,11 @@
 """Link emulation of an emulated network (:mod:`deploy.netns`): what one robot's link does.
 
-* :class:`LinkSpec` (and its CLI syntax, :func:`parse_link_spec`): rate, burst, loss,
-  delay and queue of one robot's link.
-* rate: :func:`shape_link` puts a ``tbf`` root qdisc on the robot's interface, i.e.
-  what it sends (its uplink). kbit = 1000 bit/s, counted on Ethernet frames.
-* loss and partitions: :func:`filter_ruleset` writes the ``iptables-restore`` input of
-  one namespace (``statistic --mode random`` DROPs, on INPUT only: see there) and
-  :func:`apply_filters` loads it.
-* delay: :class:`DelayRelay`, a userspace TCP relay process in the hub namespace
-  (:class:`common.tcp_relay.TcpRelay`; the kernel has no netem), holding each chunk
-  ``delay_ms`` each way. :func:`relay_argv` is its command line, :func:`await_relay`
-  waits for its ``ready PORT`` line.
-
-These functions take namespace and interface names; the namespaces themselves (and
-the bookkeeping of which host is shaped, lossy or cut off) belong to
-:class:`deploy.netns.EmulatedNetwork`.
+:class:`LinkSpec` (CLI syntax: :func:`parse_link_spec`) gives the rate (:func:`shape_link`,
+a ``tbf`` root qdisc on the robot's interface: its uplink; kbit = 1000 bit/s on Ethernet
+frames), loss and partitions (:func:`filter_ruleset`, :func:`apply_filters`: iptables
+DROPs, on INPUT only) and the delay (:class:`DelayRelay`, a userspace TCP relay in the hub
+namespace: the kernel has no netem). These functions take namespace and interface names;
+the namespaces and their bookkeeping belong to :class:`deploy.netns.EmulatedNetwork`.
 """
 
 from __future__ import annotations
@@ -137,7 +128,10 @@ def apply_filters(ns: str, ruleset: str) -> None:
 
 # ------------------------------------------------------------------ delay (relay)
 class DelayRelay:
-    """A delay relay process in the hub namespace; dial :meth:`endpoint` instead of the target."""
+    """A delay relay process in the hub namespace; dial :meth:`endpoint` instead of the target.
+
+    A :class:`common.tcp_relay.TcpRelay` holding each chunk ``delay_ms`` each way.
+    """
 
     def __init__(self, proc: subprocess.Popen, address: str, port: int, delay_ms: float) -> None:
         self.proc, self.address, self.port, self.delay_ms = proc, address, port, delay_ms
