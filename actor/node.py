@@ -1,20 +1,12 @@
 """The Actor's per-round behaviour (node logic), the same in the simulator and the Zenoh peer.
 
-Round ``t``, with the Actor at ``p^A_t`` (its own 5 x 5 view already recorded):
-
-1. :meth:`ActorLogic.plan` decodes everything accepted so far (Eq. (decod_paper)
-   over C^A_t), plans pi*_t (Eq. (path)), and, with central selection, computes
-   h_t (Eq. (bounds)), W_t and R_t (Eq. (path_weights), Eq. (reward)) and every
-   active Sensor's action u^s_t (Algorithm 1); the runner publishes the plan;
-2. :meth:`ActorLogic.receive` checks each Sensor payload (typed verdicts:
-   accepted, malformed, stale, duplicate, forged) and holds the accepted ones;
-3. :meth:`ActorLogic.close_round` adds the round's payloads to C^A_t in
-   sensor-id order (so the result never depends on arrival order);
-4. :meth:`ActorLogic.advance` moves one cell along pi*_t; the runner then
-   records the view at the new cell with :meth:`ActorLogic.observe`.
-
-The Actor tracks each Sensor's position from the payload headers and the
-actions it sent (a Sensor's header position of round t, moved by u^s_t).
+Round ``t`` (``docs/design.md``, "Rounds"): :meth:`ActorLogic.plan` decodes C^A_t
+(Eq. (decod_paper)), plans pi*_t (Eq. (path)) and, with central selection, every active
+Sensor's action u^s_t (Algorithm 1: Eq. (bounds), Eq. (path_weights), Eq. (reward));
+:meth:`~ActorLogic.receive` judges each payload (accepted, malformed, stale, duplicate,
+forged); :meth:`~ActorLogic.close_round` adds the accepted ones in sensor-id order, so
+arrival order never matters; :meth:`~ActorLogic.advance` moves one cell along pi*_t. Each
+Sensor's position is its header position of round t moved by the action u^s_t sent.
 """
 
 from __future__ import annotations
@@ -34,11 +26,10 @@ from common.codec import CodecError, PayloadFormat, decode_message, to_abstracti
 from common.decoder_incremental import IncrementalDecoder
 from common.grid import Cell
 from common.messages import PlanMessage, sensor_id_from_key
+from common.methods import Selection
 from common.params import Params
 
 log = logging.getLogger(__name__)
-
-SELECTIONS = ("mdp", "greedy", None)
 
 
 class Verdict(enum.Enum):
@@ -74,11 +65,13 @@ class ActorLogic:
         codebook: Codebook,
         fmt: PayloadFormat,
         map_shape: tuple[int, int],
-        selection: str | None,
+        selection: Selection | str | None,
         sensor_starts: dict[int, Cell] | None = None,
     ) -> None:
-        if selection not in SELECTIONS:
-            raise ValueError(f"unknown selection {selection!r} (one of {SELECTIONS})")
+        if selection is not None and selection not in tuple(Selection):
+            raise ValueError(f"unknown selection {selection!r} "
+                             f"(one of {', '.join(Selection)} or None)")
+        selection = None if selection is None else Selection(selection)
         self.params = params
         self.codebook = codebook
         self.fmt = fmt
@@ -110,7 +103,7 @@ class ActorLogic:
 
     @property
     def observed_blocked(self) -> np.ndarray:
-        """Cells the Actor saw itself with ``x > eps`` (actor.planner, "Observed obstacles")."""
+        """Cells the Actor saw itself with ``x > eps`` (actor.planner.plan_path)."""
         return (self.decoder.exact > self.params.eps).reshape(self.map_shape)  # NaN: False
 
     def sensor_informed(self) -> np.ndarray:
@@ -146,7 +139,7 @@ class ActorLogic:
             h = self.uncertainty()
             chosen = sensor_action_selector(
                 h, self.path, [self.sensor_positions[s] for s in ids], p,
-                greedy=self.selection == "greedy",
+                greedy=self.selection is Selection.GREEDY,
             )
             self.actions = {s: int(a) for s, a in zip(ids, chosen, strict=True)}
         for s in ids:

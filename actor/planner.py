@@ -107,11 +107,12 @@ def plan_path(
     graph: every cell of the path, start and goal included, must lie in ``P_eps``, and an
     unreachable goal gives ``PlanResult(path=None, cost=inf, reachable=False)``.
 
-    ``observed_blocked``, a boolean ``(H, W)`` mask of cells observed exactly with
-    ``x > eps``, raises those cells to ``OBSERVED_TIER * N^2 (eps + a)``, more than any
-    simple path that avoids them: an observed obstacle is crossed only when no other
-    route exists. With no mask the planner is the paper's. ``PlanResult.cost`` is always
-    the Eq. (cell_cost) sum, without the tier.
+    Observed obstacles (a deviation from the paper): ``observed_blocked``, a boolean
+    ``(H, W)`` mask of cells observed exactly with ``x > eps``, raises those cells to
+    ``OBSERVED_TIER * N^2 (eps + a)``, more than any simple path that avoids them: an
+    observed obstacle is crossed only when no other route exists. With no mask the
+    planner is the paper's. ``PlanResult.cost`` is always the Eq. (cell_cost) sum,
+    without the tier.
 
     Ties (deterministic): costs equal to a relative ``TIE_RTOL`` are equal; among the
     optimal paths the one with the fewest cells, and among those the one found by

@@ -1,19 +1,8 @@
 """A tiny userspace TCP forwarder that counts the bytes each way and can add a fixed delay.
 
-Pure socket code (no zenoh): put it between two Zenoh peers to measure what
-really crosses the link (payload plus Zenoh framing, inside TCP), or to
-inject a fixed one-way latency (the kernels we run on lack tc netem).
-
-    with TcpRelay(("127.0.0.1", peer_port), delay_s=0.05) as relay:
-        connect the other peer to f"tcp/127.0.0.1:{relay.port}"
-        ... relay.bytes_up, relay.bytes_down
-
-``bytes_up`` counts what the connecting side (the relay's clients) sent
-towards ``target``, ``bytes_down`` the way back. Counts are of TCP payload
-bytes (no IP/TCP headers). The delay holds each chunk ``delay_s`` seconds
-after it was read before it is written on; it does not limit throughput.
-``rate_bytes_per_s`` (optional) reads each direction no faster than that, so
-the sender feels back-pressure (its socket and Zenoh queues fill up).
+Pure socket code (no zenoh): put :class:`TcpRelay` between two Zenoh peers to measure what
+really crosses the link (payload plus Zenoh framing, inside TCP), or to inject a fixed
+one-way latency (the kernels we run on lack tc netem).
 """
 
 from __future__ import annotations
@@ -44,7 +33,17 @@ class TcpRelay:
 
     ``listen_port=0`` picks a free port (read it from :attr:`port` after
     :meth:`start`). :meth:`stop` closes every socket and joins every thread;
-    it is idempotent and also runs on ``__exit__``.
+    it is idempotent and also runs on ``__exit__``::
+
+        with TcpRelay(("127.0.0.1", peer_port), delay_s=0.05) as relay:
+            connect the other peer to f"tcp/127.0.0.1:{relay.port}"
+            ... relay.bytes_up, relay.bytes_down
+
+    ``bytes_up`` counts what the connecting side (the relay's clients) sent towards
+    ``target``, ``bytes_down`` the way back, in TCP payload bytes (no IP/TCP headers). The
+    delay holds each chunk ``delay_s`` seconds after it was read before it is written on;
+    it does not limit throughput. ``rate_bytes_per_s`` (optional) reads each direction no
+    faster than that, so the sender feels back-pressure (its socket and Zenoh queues fill).
     """
 
     def __init__(

@@ -1,19 +1,11 @@
-"""The paper's experiments: Scenario 1 (Table 1) and Scenario 2 (Table 2).
+"""The paper's experiments: Scenario 1 (Table 1) and Scenario 2 (Table 2), and ``realmap``.
 
-Scenario 1: 3 Sensors; Greedy and task-driven exploration with l = 1, 2, 10.
-Scenario 2: 1 Sensor; single-Sensor task-driven exploration (l = 1, own action
-selection, no variance), predefined-path AS and FI (each the mean of the
-clockwise and counter-clockwise square).
-
-Scenario ``realmap`` (for a user's map, docs/results.md): Scenario 1's methods with 3
-Sensors and single-Sensor task-driven exploration (the first of the 3 starts), usually
-with ``pairs=True``: each episode then draws its own start and goal by the rule of
-:mod:`sim.pairs` and has its own Uninformed run (C_max(i)) and best path (C_opt(i)).
-
-Episode ``i`` draws its Sensor starts from ``numpy.random.default_rng([seed, i])``,
-so every method sees the same starts and the result does not depend on the
-number of workers or the order in which episodes finish. Workers are spawned
-processes (never forked).
+Scenario 1: 3 Sensors; Greedy and task-driven exploration with l = 1, 2, 10. Scenario 2:
+1 Sensor; single-Sensor task-driven exploration (l = 1, own action selection, no
+variance), predefined-path AS and FI (each the mean of both square directions). ``realmap``
+(a user's map): Scenario 1's methods and the single Sensor, see :data:`SCENARIOS`. Episode
+``i``'s Sensor starts come from ``numpy.random.default_rng([seed, i])``
+(:func:`episode_starts`), so no result depends on the workers (spawned, never forked).
 """
 
 from __future__ import annotations
@@ -29,9 +21,9 @@ import numpy as np
 from actor.planner import plan_path
 from common.errors import UserError
 from common.grid import Cell, GridMap
+from common.methods import draw_sensor_starts, method
 from common.params import Params
 from sim.episode import run_episode
-from sim.methods import draw_sensor_starts, method
 from sim.metrics import bit_ratios, bits_reference, cost_ratios, mean_ci95
 
 
@@ -53,6 +45,9 @@ class Scenario:
     variants: tuple[Variant, ...]
 
 
+#: The tables' columns. ``realmap`` (for a user's map, docs/results.md): Scenario 1's methods
+#: with 3 Sensors and single-Sensor task-driven exploration (the first of the 3 starts),
+#: usually run with ``pairs=True`` (:func:`run_scenario`).
 SCENARIOS = {
     "scenario1": Scenario("scenario1", 3, (
         Variant("Greedy", "greedy", 1),
@@ -77,7 +72,8 @@ SCENARIOS = {
 
 def episode_starts(seed: int, i: int, n: int, grid: GridMap, params: Params) -> list[Cell]:
     """Sensor starts of episode ``i`` (independent of workers and order), within
-    ``params.sensor_start_radius`` of the Actor's start."""
+    ``params.sensor_start_radius`` of the Actor's start: every method sees the same starts,
+    whatever the number of workers or the order in which episodes finish."""
     rng = np.random.default_rng([seed, i])
     return draw_sensor_starts(rng, n, grid.shape, params.sensor_view, params.start,
                               radius=params.sensor_start_radius)
