@@ -1,18 +1,9 @@
 """Compression of a sensed window with a template, placement on the map, uniform quantisers.
 
-``compress`` implements ``o = A^theta x`` and the compression variance of
-Eq. (variance), ``V_i = sum_j A_ij (x_j - o_i)^2 = (1/N_i) sum_{j in i} (x_j - o_i)^2``,
-on the window-local vector ``x`` (row-major, see :mod:`common.grid`). For
-``x in [0, 1]`` every ``o_i`` lies in [0, 1] and every ``V_i`` in [0, 1/4]
-(a spread of values in [0, 1] about their mean is at most 1/4).
-
-``place`` puts a template on the map at a sender's position: the flat map
-index of every member cell and its compressed-cell id, the layout of
-:class:`common.constraints.Abstraction`.
-
-``Quantiser`` is the uniform quantiser of the codec: ``2**bits`` levels on
-``[0, upper]``, round to nearest, clamp; a decoded value is within
-``tolerance`` (half a step) of any value in ``[0, upper]`` that was encoded.
+:func:`compress` is ``o = A^theta x`` and the compression variance of Eq. (variance) on the
+window; :func:`place` puts a template on the map at a sender's position (the layout of
+:class:`common.constraints.Abstraction`); :class:`Quantiser` is the codec's uniform
+quantiser. Map values in [0, 1], variances in [0, 1/4].
 """
 
 from __future__ import annotations
@@ -37,7 +28,10 @@ def compress(window_values: np.ndarray, template: Template) -> tuple[np.ndarray,
 
     ``window_values``: the window's traversability in [0, 1], shape
     ``(height*width,)`` window-local row-major (a ``(height, width)`` array is
-    accepted too). ``o = A^theta x`` (map units), ``V`` in [0, 1/4] (units^2).
+    accepted too). ``o = A^theta x`` (map units) and
+    ``V_i = sum_j A_ij (x_j - o_i)^2 = (1/N_i) sum_{j in i} (x_j - o_i)^2`` (units^2). For
+    ``x in [0, 1]`` every ``o_i`` lies in [0, 1] and every ``V_i`` in [0, 1/4] (a spread of
+    values in [0, 1] about their mean is at most 1/4).
     """
     x = _window_vector(window_values, template)
     xs = x[template.members]
@@ -93,7 +87,11 @@ def place(
 
 @dataclass(frozen=True)
 class Quantiser:
-    """Uniform quantiser, ``2**bits`` levels on ``[0, upper]``: code c stands for ``c * step``."""
+    """Uniform quantiser, ``2**bits`` levels on ``[0, upper]``: code c stands for ``c * step``.
+
+    Round to nearest, clamp; a decoded value is within ``tolerance`` (half a step) of any
+    value in ``[0, upper]`` that was encoded.
+    """
 
     bits: int
     upper: float

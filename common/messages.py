@@ -1,18 +1,9 @@
 """The Actor's plan message (downlink) and the bus keys.
 
-Downlink, Actor -> Sensors, once per round: the round number ``t``, the
-Actor's current path ``pi*_t`` (which the Sensors turn into the weights W_t,
-the paper's "Path Converter") and each Sensor's next action ``u^s_t``.
-It is msgpack: ``[version, t, done, path, actions]`` where ``path`` is a flat
-list ``[r0, c0, r1, c1, ...]`` and ``actions`` a flat list
-``[sensor_id, action, ...]`` (an absent Sensor chooses its own action or, with
-a predefined path, follows it). ``done`` tells the Sensors the mission is over.
-
-Uplink, Sensor -> Actor: the bit-exact payload of :mod:`common.codec`, raw
-bytes, nothing around it (its 8-byte header carries version, sensor id, round
-and position), so the traffic measured is the paper's bits plus that header.
-
-Keys are short because Zenoh sends the whole key with every message.
+Downlink, Actor -> Sensors, once per round: :class:`PlanMessage`, msgpack. Uplink, Sensor ->
+Actor: the bit-exact payload of :mod:`common.codec`, raw bytes, nothing around it, so the
+traffic measured is the paper's bits plus its 8-byte header. Keys are short because Zenoh
+sends the whole key with every message.
 """
 
 from __future__ import annotations
@@ -68,7 +59,14 @@ class MessageError(TdeError, ValueError):
 
 @dataclass(frozen=True)
 class PlanMessage:
-    """Downlink of round ``t``: the path pi*_t and the Sensors' actions u^s_t."""
+    """Downlink of round ``t``: the path pi*_t and the Sensors' actions u^s_t.
+
+    The Sensors turn pi*_t into the weights W_t (the paper's "Path Converter"). On the wire,
+    msgpack ``[version, t, done, path, actions]`` with ``path`` a flat list
+    ``[r0, c0, r1, c1, ...]`` and ``actions`` a flat list ``[sensor_id, action, ...]``
+    (an absent Sensor chooses its own action or, with a predefined path, follows it).
+    ``done`` tells the Sensors the mission is over.
+    """
 
     t: int
     path: tuple[Cell, ...]

@@ -1,18 +1,11 @@
 """``tde launch``: the whole mission on this machine, every node its own OS process over Zenoh.
 
-Order: (with ``--vehicles``) one MAVLink vehicle per Sensor, home at the
-Sensor's start, in lockstep; the Actor, listening on a loopback port chosen
-free at run time (retried if another process took it first); then each
-Sensor, dialling the Actor. The Actor waits for every Sensor's presence
-token, runs the rounds and writes ``summary.json``; the launcher shows the
-rounds as they go, merges the Sensors' own reports into the summary and
-prints it (``--json``: the keys of ``tde sim --json`` and the runtime's).
-
-Bounded in time: past ``--timeout`` seconds, or on Ctrl-C / SIGTERM, the
-Actor is asked to stop first (it tells the Sensors the mission is over and
-writes a partial summary), then every child still running is sent SIGTERM
-and, after a grace period, SIGKILL. Children run in their own session and
-watch their parent, so none outlives the launcher.
+(With ``--vehicles``) one MAVLink vehicle per Sensor, then the Actor on a free loopback
+port, then the Sensors; the launcher shows the rounds, merges the Sensors' own reports into
+the Actor's summary and prints it. Bounded in time: past ``--timeout``, or on Ctrl-C /
+SIGTERM, the Actor is asked to stop first, then every child still running gets SIGTERM
+and, after a grace period, SIGKILL; none outlives the launcher. ``docs/runtime.md``,
+"Commands".
 """
 
 from __future__ import annotations
