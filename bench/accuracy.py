@@ -1,18 +1,10 @@
 """``tde bench accuracy``: how close the decoder's Clarabel answers are to the optimum.
 
-Runs one Scenario-1 episode (3 Sensors, l = 10, quantised payloads) on the default
-map and records every component the decoder hands to Clarabel, the encoder's and the
-Actor's (`common/decoder.py`, step 5), with Clarabel's answer. For a seeded sample of
-them it polishes that answer with the active-set Newton method
-(:func:`common.projection_newton.active_set_newton`, from the constraints the answer
-holds to within 1e-7). Where the polished point is certified (its active set settled
-and every KKT residual of :func:`common.projection.kkt_residuals` is below
-``POLISH_TOL``), it is the optimum to within rounding, and its distance to Clarabel's
-answer is that answer's error. Printed: the error's median, 90th and 99th percentiles
-and maximum (map-value units), the share certified, and the median time of a
-component's Clarabel solve and of its polishing, side by side. Clarabel's answers are only
-as good as its duality-gap tolerance: ``f(x) - f(x*) <= gap`` gives
-``||x - x*|| <= sqrt(2 gap)`` for this 1-strongly convex objective.
+Records every component the decoder hands to Clarabel in one Scenario-1 episode (3 Sensors,
+l = 10, quantised payloads, the default map; :func:`record_clarabel_components`) and
+polishes a seeded sample of the answers to certified optima (:func:`polish_errors`): the
+errors in map-value units, and the solve and polish times side by side. Why the answers
+are off at all, and the measured errors: ``docs/design.md``, "Decoder" ("Accuracy").
 """
 
 from __future__ import annotations
@@ -27,12 +19,12 @@ import numpy as np
 import common.decoder as decoder_module
 from common.argtypes import nonneg_int, pos_int
 from common.maps import default_map
+from common.methods import method
 from common.params import Params
 from common.projection import ActiveSet, kkt_residuals
 from common.projection_newton import active_set_newton
 from sim.episode import run_episode
 from sim.experiments import SCENARIOS, episode_starts
-from sim.methods import method
 
 #: largest KKT residual of a polished point counted as the optimum
 POLISH_TOL = 1e-11
@@ -47,7 +39,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def record_clarabel_components(grid, params: Params, starts) -> list[tuple]:
-    """Every ``(problem, answer, seconds)`` the decoder gave Clarabel in one l = 10 episode."""
+    """Every ``(problem, answer, seconds)`` the decoder gave Clarabel in one l = 10 episode:
+    the encoder's and the Actor's (step 5 of :func:`common.decoder.decode`)."""
     seen: list[tuple] = []
     original = decoder_module._clarabel_path
 
@@ -70,7 +63,17 @@ def _largest(residuals) -> float:
 
 
 def polish_errors(components: list[tuple], rng: np.random.Generator, sample: int) -> dict:
-    """The errors of Clarabel's answers on a sample of ``components`` (see the module text)."""
+    """The errors of Clarabel's answers on a sample of ``components``.
+
+    Each sampled answer is polished with the active-set Newton method
+    (:func:`common.projection_newton.active_set_newton`, from the constraints the answer
+    holds to within 1e-7). Where the polished point is certified (its active set settled
+    and every KKT residual of :func:`common.projection.kkt_residuals` below ``POLISH_TOL``)
+    it is the optimum to within rounding, and its distance to Clarabel's answer (max over
+    cells) is that answer's error: the median, 90th and 99th percentiles and maximum, the
+    share certified, and the median time of a component's Clarabel solve and of its
+    polishing.
+    """
     pick = rng.choice(len(components), size=min(sample, len(components)), replace=False)
     errors, solve_s, polish_s = [], [], []
     for i in sorted(pick.tolist()):

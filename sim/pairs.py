@@ -1,17 +1,9 @@
 """Start and goal pairs drawn by a fixed rule, for experiments on a user's map.
 
-The rule (written down before any result was looked at, docs/results.md):
-
-* the candidate cells are the traversable cells (``x <= eps``) of the largest
-  connected free region (4- or 8-connected as the Actor moves), so that every pair
-  has a free path;
-* episode ``i`` draws start and goal uniformly from them with
-  ``numpy.random.default_rng([seed, i, PAIR_STREAM])``, redrawing until the pair is at
-  least half the map apart: Manhattan distance ``>= (h + w) / 4``, half the mean side of
-  the region's bounding box (``h x w`` cells; the whole map for most maps, the mapped
-  part of a SLAM map whose unknown cells are walls);
-* the Sensors' starts are then drawn as in the paper's experiments, near the start
-  (:func:`sim.methods.draw_sensor_starts`), from their own stream.
+The rule (:func:`draw_start_goal`) was written down before any result was looked at
+(``docs/results.md``, "Real maps at their own resolution"); the Sensors' starts are then
+drawn as in the paper's experiments, near the start
+(:func:`common.methods.draw_sensor_starts`), from their own stream.
 """
 
 from __future__ import annotations
@@ -48,7 +40,16 @@ def min_pair_distance(cells: np.ndarray) -> float:
 
 def draw_start_goal(grid: GridMap, seed: int, i: int, *, eps: float,
                     connectivity: int = 4) -> tuple[Cell, Cell]:
-    """Episode ``i``'s (start, goal) by the module's rule."""
+    """Episode ``i``'s (start, goal) by the fixed rule.
+
+    The candidates are the traversable cells (``x <= eps``) of the largest connected free
+    region (4- or 8-connected as the Actor moves), so that every pair has a free path.
+    Start and goal are drawn uniformly from them with
+    ``numpy.random.default_rng([seed, i, PAIR_STREAM])``, redrawing until the pair is at
+    least half the map apart: Manhattan distance ``>= (h + w) / 4``, half the mean side of
+    the region's bounding box (``h x w`` cells; the whole map for most maps, the mapped
+    part of a SLAM map whose unknown cells are walls). MapError if no such pair comes.
+    """
     cells = free_region(grid, eps=eps, connectivity=connectivity)
     need = min_pair_distance(cells)
     rng = np.random.default_rng([seed, i, PAIR_STREAM])
