@@ -1,17 +1,10 @@
 """``python -m deploy.netns up|down|status``: the emulated network from a shell.
 
-* ``up --hosts actor,s1,s2 [--link s2:rate_kbit=64,loss_pct=5,delay_ms=20] [--relay s2:actor:7447]``
-  builds the network, prints every host's namespace and address (and each relay's
-  endpoint), then waits; Ctrl-C or SIGTERM tears it all down. Run programs in it with
-  ``ip netns exec <namespace> <command>``.
-* ``down [--prefix tde] [--force]`` deletes what crashed runs left (``--force``: also the
-  namespaces of runs still alive).
-* ``status [--prefix tde]`` lists this tool's namespaces, live or stale.
-* ``relay`` is internal: the delay relay process :meth:`EmulatedNetwork.relay` starts in
-  the hub namespace. It prints ``ready PORT`` once listening and, on SIGTERM, one JSON
-  line of the bytes it moved (``{"up": .., "down": .., "connections": ..}``).
-
-Exit status: 0 done, 2 bad input or a failed command (message on stderr), 130 Ctrl-C.
+``up`` builds a network, prints every host's namespace and address (and each relay's
+endpoint) and waits, tearing it all down on Ctrl-C or SIGTERM; ``down`` deletes what
+crashed runs left; ``status`` lists this tool's namespaces, live or stale; ``relay`` is
+internal (:func:`_cmd_relay`). Usage: ``docs/deployment.md``, "Emulated networks". Exit
+status: 0 done, 2 bad input or a failed command (message on stderr), 130 Ctrl-C.
 """
 
 from __future__ import annotations
@@ -45,6 +38,11 @@ def _hostport(text: str) -> tuple[str, int]:
 
 
 def _cmd_relay(args: argparse.Namespace) -> int:
+    """The delay relay process :meth:`EmulatedNetwork.relay` starts in the hub namespace.
+
+    Prints ``ready PORT`` once listening and, on SIGTERM, one JSON line of the bytes it
+    moved (``{"up": .., "down": .., "connections": ..}``).
+    """
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
@@ -89,6 +87,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
 
 
 def _cmd_down(args: argparse.Namespace) -> int:
+    """Delete the namespaces of dead creators (``--force``: also of runs still alive)."""
     for name in cleanup_stale(args.prefix, include_live=args.force):
         print(f"deleted {name}")
     return 0

@@ -1,16 +1,9 @@
 """``tde experiment link-budget --netns``: one episode as real processes over shaped links.
 
-The Actor and each Sensor run in their own network namespace (deploy/netns.py); each
-Sensor's uplink is shaped by ``tbf`` at the rate (kbit/s), its queue bounded by
-``max_delay_s``. The Actor uses ``deploy/actor.json5``; the Sensors a generated json5
-with small Zenoh batches and no shared memory, so the bytes really cross the shaped
-link without seconds of buffering (zenoh queues and socket buffers). The mission's round deadline is
-``deadline_s`` (it includes the Sensors' compute time here: use about 1 s or more).
-
-Counting: on time = ACCEPTED; late = STALE plus what arrived after the mission's end;
-dropped = payloads the Sensors published that never reached the Actor. tbf needs a
-bucket of at least one full frame (1514 B), so at low rates the real bucket is larger
-than the bus model's ``burst_s x rate``. Needs root (NetnsUnavailableError otherwise).
+The Actor and each Sensor run in their own network namespace (:mod:`deploy.netns`), each
+Sensor's uplink shaped by ``tbf`` at the rate (kbit/s), its payloads counted on time, late
+or dropped as in the bus model (:func:`netns_episode`). Needs root (NetnsUnavailableError
+otherwise). Set-up and measurements: ``docs/faults.md``, "The link budget".
 """
 
 from __future__ import annotations
@@ -81,7 +74,18 @@ def sensor_json5(actor_address: str) -> str:
 
 def netns_episode(grid: GridMap, params: Params, starts: Sequence[Cell],
                   setup: LinkSetup) -> LinkEpisode:
-    """One episode with every Sensor's uplink shaped to ``setup.rate_kbps`` (None: unshaped)."""
+    """One episode with every Sensor's uplink shaped to ``setup.rate_kbps`` (None: unshaped).
+
+    tbf's queue is bounded by ``max_delay_s``. The Actor uses ``deploy/actor.json5``, the
+    Sensors a generated json5 (:func:`sensor_json5`) with small Zenoh batches and no shared
+    memory, so the bytes really cross the shaped link without seconds of buffering (zenoh
+    queues and socket buffers). The mission's round deadline is ``deadline_s``, and here it
+    includes the Sensors' compute time: use about 1 s or more. Counting: on time =
+    ACCEPTED; late = STALE plus what arrived after the mission's end; dropped = payloads
+    the Sensors published that never reached the Actor. The tbf bucket is 10 ms at the
+    rate but at least two full frames (3028 B; :attr:`deploy.netns_shaping.LinkSpec.burst`),
+    so at low rates it is larger than the bus model's ``burst_s x rate``.
+    """
     from deploy.netns import EmulatedNetwork, LinkSpec, check_support
 
     check_support()  # before the temporary folder: refused runs leave nothing behind
