@@ -1,16 +1,11 @@
 """What a robot knows about the map: received abstractions and exact observations.
 
-An :class:`Abstraction` is one received triplet ``(o, V, theta)`` placed on the
-map at the sender's position: for each compressed cell ``i`` the set of finest
-cells ``j in i`` (flat map indices), its mean ``o_i`` and variance ``V_i``.
-It stands for the constraint set ``C^theta`` of Eq. (constraints_abstraction).
-
-A :class:`ConstraintSet` is the intersection the decoder works on: the Sensor's
-``C_t^s`` (its own abstractions) or the Actor's ``C_t^A`` (every Sensor's
-abstractions plus the Actor's exact observations ``alpha_j x = o_j``).
-
-Quantisation: a value sent with a uniform quantiser carries a half-step
-tolerance (``mean_tol``, ``var_tol``); both are 0 in the paper's exact model.
+An :class:`Abstraction` is one received triplet ``(o, V, theta)`` placed on the map at the
+sender's position, the set ``C^theta`` of Eq. (constraints_abstraction); a
+:class:`ConstraintSet` is the intersection the decoder works on, the Sensor's ``C_t^s`` or
+the Actor's ``C_t^A`` (every Sensor's abstractions plus its exact observations
+``alpha_j x = o_j``). A quantised value carries a half-step tolerance (``mean_tol``,
+``var_tol``); both are 0 in the paper's exact model.
 """
 
 from __future__ import annotations

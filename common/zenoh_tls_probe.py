@@ -1,16 +1,10 @@
 """Why a ``tls/`` link does not come up: a TLS handshake made the way zenoh would make it.
 
-Zenoh (1.10) retries a ``connect`` endpoint whose TLS handshake fails without a word: a
-Sensor given the wrong CA, dialling a name its peer's certificate does not carry, or
-holding a certificate its peer does not trust only sees the join timeout. When no Actor
-has appeared for a while, the Sensor runtime calls :func:`diagnose_connect`, which dials
-each ``tls/`` endpoint of the node's zenoh config with Python's :mod:`ssl`, using the
-same files and checks (``root_ca_certificate``; ``connect_certificate`` and
-``connect_private_key`` when ``enable_mtls``; the name check when
-``verify_name_on_connect``), and says in one line what went wrong.
-
-A probe is one TCP connection; the peer's zenoh sees a link that sends nothing after the
-handshake and closes it. Nothing here changes what the node does.
+Zenoh (1.10) retries a ``connect`` endpoint whose TLS handshake fails without a word, so a
+Sensor with the wrong CA, name or certificate only sees the join timeout. When no Actor has
+appeared for a while the Sensor runtime calls :func:`diagnose_connect`, which says in one
+line per endpoint what went wrong (``docs/runtime.md``, "Commands"). A probe is one TCP
+connection that the peer's zenoh closes; nothing here changes what the node does.
 """
 
 from __future__ import annotations
@@ -166,7 +160,13 @@ def _closed(tls: Mapping[str, Any], how: str) -> str:
 
 def diagnose_connect(config: Any, *, timeout_s: float = PROBE_TIMEOUT_S) -> Iterator[TlsProbe]:
     """Probe every ``tls/`` endpoint in the config's ``connect/endpoints`` (every mode's
-    list, when it is one per mode), once each, yielding each result as it is known."""
+    list, when it is one per mode), once each, yielding each result as it is known.
+
+    Each is dialled with Python's :mod:`ssl`, using the same files and checks as zenoh:
+    ``root_ca_certificate``; ``connect_certificate`` and ``connect_private_key`` when
+    ``enable_mtls``; the name check when ``verify_name_on_connect``. The peer's zenoh sees
+    a link that sends nothing after the handshake and closes it.
+    """
     tls = tls_settings(config)
     for e in dict.fromkeys(endpoints_of(config, "connect/endpoints")):
         if e.startswith("tls/"):
