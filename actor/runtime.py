@@ -37,6 +37,7 @@ from common.messages import (
     sensor_id_from_key,
     sensor_id_from_text,
 )
+from common.methods import method
 from common.mission import Mission
 from sim.episode import RoundRecord
 from sim.world import World
@@ -54,8 +55,6 @@ class ActorRuntime:
                  framing: Framing | None = None, poll_s: float = 0.02,
                  payload_log: PayloadLog | None = None,
                  recovered: list[LoggedRound] | None = None) -> None:
-        from sim.methods import method
-
         self.mission = mission
         self.bus = bus
         self.stop = stop or threading.Event()
@@ -348,7 +347,6 @@ def run_actor(mission: Mission, bus: Bus, *, stop: threading.Event | None = None
     rounds of an existing log) are replayed first (actor/replay.py).
     """
     from sim.episode import run_episode
-    from sim.methods import method
 
     rt = ActorRuntime(mission, bus, stop=stop, progress=progress, framing=framing,
                       payload_log=payload_log, recovered=recovered)

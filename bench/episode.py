@@ -22,11 +22,11 @@ from common.argtypes import nonneg_int, pos_int
 from common.decoder import CLARABEL_SETTINGS
 from common.grid import Cell, GridMap
 from common.maps import default_map
+from common.methods import method
 from common.params import Params
 from common.solver import solver_clock
 from sim.episode import run_episode
 from sim.experiments import SCENARIOS, Variant, episode_starts
-from sim.methods import method
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

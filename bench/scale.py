@@ -54,15 +54,15 @@ def setup(cfg: Config, seed: int):
     ``256x256``: the built-in terrain map at 256 x 256 (:func:`common.maps.default_map`),
     16 Sensors, method ``tde`` with l = 2, start and goal by
     :func:`sim.pairs.draw_start_goal` (episode 0 of ``seed``), the Sensors' starts by
-    :func:`sim.methods.draw_sensor_starts` near the start (stream ``[seed, 0]``).
+    :func:`common.methods.draw_sensor_starts` near the start (stream ``[seed, 0]``).
     ``64x64``: the default map, 3 Sensors, the paper's start (6, 29) and goal (43, 25),
     the same method and Sensor-start rule.
     """
     import numpy as np
 
     from common.maps import default_map
+    from common.methods import draw_sensor_starts, method
     from common.params import Params
-    from sim.methods import draw_sensor_starts, method
     from sim.pairs import draw_start_goal
 
     grid = default_map(cfg.size)

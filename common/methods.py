@@ -28,6 +28,7 @@ fig:simulations lie within 16 of (6, 29)).
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,13 +39,30 @@ SQUARE_SIDE = 15
 SENSOR_START_RADIUS = 16
 
 
+class Selection(enum.StrEnum):
+    """How the Actor selects the Sensors' actions (Algorithm 1): value iteration on the
+    MDP, or the greedy rule (the highest immediate reward)."""
+
+    MDP = "mdp"
+    GREEDY = "greedy"
+
+
+class SensorPolicy(enum.StrEnum):
+    """Where a Sensor's next move comes from: the Actor's plan message (``central``), its
+    own single-Sensor MDP (``own``), or a predefined route (``predefined``, AS and FI)."""
+
+    CENTRAL = "central"
+    OWN = "own"
+    PREDEFINED = "predefined"
+
+
 @dataclass(frozen=True)
 class Method:
     """How the Sensors are driven and what they send."""
 
     name: str
-    selection: str | None  # Actor-side selection: "mdp", "greedy" or None
-    sensor_policy: str  # "central", "own" or "predefined"
+    selection: Selection | None  # Actor-side selection; None: the Actor selects nothing
+    sensor_policy: SensorPolicy
     transmit_variance: bool = True
     thetas: tuple[int, ...] | None = None  # None: the whole codebook
     direction: str = ""  # predefined square: "cw" or "ccw"
@@ -53,13 +71,14 @@ class Method:
 def method(name: str, *, direction: str = "cw") -> Method:
     """The named method (see the module table)."""
     table = {
-        "uninformed": Method("uninformed", None, "central"),
-        "tde": Method("tde", "mdp", "central"),
-        "greedy": Method("greedy", "greedy", "central"),
-        "tde-single": Method("tde-single", None, "own", transmit_variance=False),
-        "as": Method("as", None, "predefined", transmit_variance=False, direction=direction),
-        "fi": Method("fi", None, "predefined", transmit_variance=False, thetas=(1,),
+        "uninformed": Method("uninformed", None, SensorPolicy.CENTRAL),
+        "tde": Method("tde", Selection.MDP, SensorPolicy.CENTRAL),
+        "greedy": Method("greedy", Selection.GREEDY, SensorPolicy.CENTRAL),
+        "tde-single": Method("tde-single", None, SensorPolicy.OWN, transmit_variance=False),
+        "as": Method("as", None, SensorPolicy.PREDEFINED, transmit_variance=False,
                      direction=direction),
+        "fi": Method("fi", None, SensorPolicy.PREDEFINED, transmit_variance=False,
+                     thetas=(1,), direction=direction),
     }
     if name not in table:
         raise ValueError(f"unknown method {name!r} (one of {', '.join(table)})")
@@ -67,6 +86,8 @@ def method(name: str, *, direction: str = "cw") -> Method:
 
 
 METHOD_NAMES = ("uninformed", "tde", "greedy", "tde-single", "as", "fi")
+#: The methods that fly exactly one Sensor (Scenario 2's).
+SINGLE_SENSOR_METHODS = ("tde-single", "as", "fi")
 
 
 def valid_sensor_cells(shape: tuple[int, int], view: int) -> np.ndarray:

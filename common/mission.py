@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from common.grid import Cell, GridMap, window_fits
-from common.methods import METHOD_NAMES, SINGLE_SENSOR_METHODS
+from common.methods import METHOD_NAMES, SINGLE_SENSOR_METHODS, method
 from common.mission_fields import MissionError, _only, _Reader, _table, _toml_value
 from common.mission_tables import (
     MAX_SENSORS,
@@ -107,8 +107,6 @@ class Mission:
 
     def run_params(self) -> Params:
         """The parameters the nodes run with (the method decides whether V is transmitted)."""
-        from common.methods import method
-
         return self.params.replace(transmit_variance=method(self.method).transmit_variance)
 
     @cached_property

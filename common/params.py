@@ -61,7 +61,7 @@ class Params:
     # the Sensors' speed over the Actor's (docs/design.md, "Resolution").
     sensor_speed: int = 1
     # Sensor starts are drawn within this Chebyshev distance of the Actor's start, in
-    # cells (sim.methods.draw_sensor_starts; 16 holds the paper's fig:simulations starts).
+    # cells (common.methods.draw_sensor_starts; 16 holds the paper's fig:simulations starts).
     sensor_start_radius: int = 16
     # Actor action set: 4 (up, down, left, right) or 8 (plus diagonals).
     connectivity: int = 4

@@ -25,13 +25,13 @@ from common.codec import PayloadFormat
 from common.errors import TdeError
 from common.grid import Cell
 from common.messages import PLAN_KEY, MessageError, PlanMessage, sensor_key
+from common.methods import SensorPolicy
 from common.params import Params
 from common.weights import path_weights, task_driven_reward
 from sensor.encoder import Encoder
 
 log = logging.getLogger(__name__)
 
-POLICIES = ("central", "own", "predefined")
 
 
 @dataclass(frozen=True)
@@ -57,13 +57,15 @@ class SensorLogic:
         codebook: Codebook,
         fmt: PayloadFormat,
         map_shape: tuple[int, int],
-        policy: str = "central",
+        policy: SensorPolicy | str = SensorPolicy.CENTRAL,
         route: Sequence[Cell] = (),
         thetas: tuple[int, ...] | None = None,
     ) -> None:
-        if policy not in POLICIES:
-            raise ValueError(f"unknown Sensor policy {policy!r} (one of {POLICIES})")
-        if policy == "predefined" and not route:
+        if policy not in tuple(SensorPolicy):
+            raise ValueError(f"unknown Sensor policy {policy!r} "
+                             f"(one of {', '.join(SensorPolicy)})")
+        policy = SensorPolicy(policy)
+        if policy is SensorPolicy.PREDEFINED and not route:
             raise ValueError("a predefined-path Sensor needs a route")
         if codebook.window != (params.sensor_view, params.sensor_view):
             raise ValueError(f"codebook window {codebook.window} does not match the Sensor view "
@@ -104,7 +106,7 @@ class SensorLogic:
 
     def _next_cell(self, plan: PlanMessage, position: Cell, weights: np.ndarray) -> Cell:
         speed = self.params.sensor_speed
-        if self.policy == "predefined":
+        if self.policy is SensorPolicy.PREDEFINED:
             # the route's cell of round t + 1 (sensor_speed cells of the square further on);
             # after skipped rounds (a lost plan, a late join) it is further away: sensor_speed
             # cells towards it, along the row first
@@ -115,7 +117,7 @@ class SensorLogic:
             mr = int(np.sign(dr)) * min(abs(dr), speed)
             mc = int(np.sign(dc)) * min(abs(dc), speed - abs(mr))
             return (position[0] + mr, position[1] + mc)
-        if self.policy == "central":
+        if self.policy is SensorPolicy.CENTRAL:
             code = plan.actions.get(self.sensor_id, int(SensorAction.STAY))
             action = SensorAction(code) if code in SensorAction._value2member_map_ else None
             if action is None:

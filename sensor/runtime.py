@@ -32,6 +32,7 @@ from common.messages import (
     sensor_key,
     sensor_presence_key,
 )
+from common.methods import SensorPolicy, method, square_route
 from common.mission import Mission
 from sensor.node import BodyError, SensorLogic, SensorNode
 from sim.world import SimulatedSensorBody, World
@@ -78,8 +79,6 @@ def allowed_thetas(mission: Mission, sensor_id: int, codebook: Codebook) -> tupl
 
     None means the whole codebook (what the in-process simulator passes).
     """
-    from sim.methods import method
-
     base = method(mission.method).thetas
     link = mission.link_of(sensor_id)
     limit = link.max_payload_bits()
@@ -96,8 +95,6 @@ def allowed_thetas(mission: Mission, sensor_id: int, codebook: Codebook) -> tupl
 def sensor_logic(mission: Mission, sensor_id: int, codebook: Codebook | None = None
                  ) -> tuple[SensorLogic, Cell]:
     """Sensor ``sensor_id``'s node logic and start, built as sim.episode.sensor_fleet does."""
-    from sim.methods import method, square_route
-
     codebook = codebook or default_codebook()
     m = method(mission.method, direction=mission.direction)
     params = mission.run_params()
@@ -105,7 +102,7 @@ def sensor_logic(mission: Mission, sensor_id: int, codebook: Codebook | None = N
     start = mission.sensor_starts()[sensor_id]
     route = (square_route(start, params.T, grid.shape, codebook.window[0], m.direction,
                           speed=params.sensor_speed)
-             if m.sensor_policy == "predefined" else ())
+             if m.sensor_policy is SensorPolicy.PREDEFINED else ())
     logic = SensorLogic(
         sensor_id=sensor_id, params=params, codebook=codebook,
         fmt=PayloadFormat.from_params(params), map_shape=grid.shape,

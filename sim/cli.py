@@ -67,7 +67,7 @@ def resolve_mission(args: argparse.Namespace) -> tuple[GridMap, Params]:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="run one in-process episode")
     add_map_arguments(p)
-    from sim.methods import METHOD_NAMES
+    from common.methods import METHOD_NAMES
 
     p.add_argument("--method", default="tde", choices=METHOD_NAMES)
     p.add_argument("--l", dest="ell", type=int, help="MDP neighbourhood radius l")
@@ -107,9 +107,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_sim(args: argparse.Namespace) -> int:
+    from common.methods import method
     from sim.episode import run_episode
     from sim.experiments import episode_starts
-    from sim.methods import method
 
     grid, params = resolve_mission(args)
     if args.ell is not None:

@@ -26,9 +26,9 @@ from common.codebook import Codebook, default_codebook
 from common.codec import PayloadFormat
 from common.grid import Cell, GridMap
 from common.messages import PLAN_KEY, PlanMessage
+from common.methods import Method, SensorPolicy, square_route
 from common.params import Params
 from sensor.node import SensorLogic, SensorNode
-from sim.methods import Method, square_route
 from sim.world import SimulatedSensorBody, World
 
 
@@ -109,7 +109,7 @@ def sensor_fleet(
         route = (
             square_route(start, params.T, grid.shape, view, method.direction,
                          speed=params.sensor_speed)
-            if method.sensor_policy == "predefined" else ()
+            if method.sensor_policy is SensorPolicy.PREDEFINED else ()
         )
         logic = SensorLogic(
             sensor_id=i, params=params, codebook=codebook, fmt=fmt, map_shape=grid.shape,

@@ -20,9 +20,9 @@ from common.codec import HEADER_BYTES
 from common.grid import Cell, GridMap
 from common.link_model import LinkBudget, TokenBucketLink
 from common.messages import PLAN_KEY
+from common.methods import method
 from common.params import Params
 from sim.episode import episode_setup
-from sim.methods import method
 from sim.metrics import cost_ratios, mean_ci95
 
 

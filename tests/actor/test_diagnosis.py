@@ -65,9 +65,9 @@ def test_templates_sent_and_sentence():
 def test_episode_diagnosis_from_a_simulated_episode():
     """Every round is diagnosed, and the counts agree with the per-round definition."""
     from common.maps import default_map
+    from common.methods import method
     from common.params import Params
     from sim.episode import run_episode
-    from sim.methods import method
 
     grid = default_map()
     p = Params(T=3, max_actor_steps=12)

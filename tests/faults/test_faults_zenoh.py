@@ -23,9 +23,9 @@ import pytest
 from actor.payload_log import logged_rounds, read_log
 from common.codebook import default_codebook
 from common.codec import PayloadFormat, SensorMessage, encode_message
+from common.methods import method
 from common.mission import load_mission
 from sim.episode import run_episode
-from sim.methods import method
 from tests.runtime.launch_helpers import Proc, cleanup, mission_file, round_of, start_sensor_proc
 
 pytestmark = [pytest.mark.system, pytest.mark.zenoh]

@@ -20,10 +20,10 @@ from actor.runtime import run_actor
 from common.bus import InMemoryHub
 from common.codebook import default_codebook
 from common.codec import HEADER_BYTES, PayloadFormat
+from common.methods import method
 from common.mission import Mission
 from sensor.runtime import SimulatedBody, run_sensor, sensor_logic
 from sim.episode import run_episode
-from sim.methods import method
 from sim.world import World
 
 ROOT = Path(__file__).resolve().parents[2]

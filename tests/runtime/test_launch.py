@@ -15,10 +15,10 @@ from actor.runtime import run_actor
 from common.bus import InMemoryHub
 from common.codebook import default_codebook
 from common.codec import PayloadFormat, SensorMessage, encode_message
+from common.methods import method
 from common.mission import LinkConfig, Mission
 from sensor.runtime import SimulatedBody, run_sensor, sensor_logic
 from sim.episode import run_episode
-from sim.methods import method
 from sim.world import World
 
 

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import pytest
 
+from common.methods import method
 from sim.episode import run_episode
-from sim.methods import method
 from tests.runtime.launch_helpers import (
     PACED_LINK,
     ROOT,

@@ -14,12 +14,12 @@ from common.codebook import default_codebook
 from common.codec import PayloadFormat
 from common.grid import GridMap
 from common.messages import PlanMessage
+from common.methods import method
 from common.mission import Mission
 from common.params import Params
 from sensor.node import SensorLogic, SensorNode
 from sensor.runtime import VehicleBody
 from sim.episode import run_episode
-from sim.methods import method
 from sim.world import SimulatedSensorBody, World
 from tests.runtime.test_equivalence import run_in_process
 

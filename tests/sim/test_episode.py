@@ -9,9 +9,9 @@ from actor.planner import cell_cost
 from common.codebook import default_codebook
 from common.codec import PayloadFormat
 from common.grid import window_fits
+from common.methods import method, square_route
 from common.params import Params
 from sim.episode import run_episode
-from sim.methods import method, square_route
 
 PARAMS = Params(start=(2, 4), goal=(17, 4), T=10)
 

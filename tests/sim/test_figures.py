@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 
 from common.maps import default_map
+from common.methods import method
 from common.params import Params
 from sim import figures
 from sim.episode import run_episode
-from sim.methods import method
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from common.grid import window_fits
-from sim.methods import METHOD_NAMES, SQUARE_SIDE, draw_sensor_starts, method, square_route
+from common.methods import METHOD_NAMES, SQUARE_SIDE, draw_sensor_starts, method, square_route
 
 
 def test_method_table_matches_the_paper() -> None:

@@ -39,9 +39,9 @@ def run(task: tuple) -> dict:
     import numpy as np
 
     from common.maps import default_map, load_map
+    from common.methods import draw_sensor_starts, method
     from common.params import Params
     from sim.episode import run_episode
-    from sim.methods import draw_sensor_starts, method
     from sim.pairs import draw_start_goal
 
     name, i, mode, meth, ell, extra = task
