@@ -32,6 +32,12 @@ Modes (``docs/design.md``, "Planning under compression uncertainty"):
     pricing follows a mapped street 21 times as long); a mean above the prior keeps its
     price (and above ``eps`` is a wall). The Actor's own observations keep the paper's
     prices. It gives up what a mapped cost below the prior says on a terrain map.
+``proven``
+    Sensor data count only where they prove an obstacle (``lower > eps``, priced at
+    ``xhat``, a wall); every other cell they cover and the Actor has not seen is priced
+    at the prior 0.5, as if nothing had been sent. Neither lure (a street mapped free is
+    no cheaper than unknown ground) nor hidden route (a mean above ``eps`` that proves
+    nothing is no wall). It gives up every Sensor value short of a proved wall.
 ``lower``
     The optimistic bound: the values are ``lower`` (the least each cell can be).
 ``calibrated``
@@ -66,7 +72,7 @@ def plan_values(mode: str, xhat: np.ndarray, lower: np.ndarray, upper: np.ndarra
                 eps: float, sensed: np.ndarray | None = None,
                 seen: np.ndarray | None = None) -> np.ndarray:
     """The ``(H, W)`` values whose Eq. (cell_cost) the planner minimises (see module).
-    The calibrated modes and ``warn`` need ``sensed`` (bool: Sensor data cover the cell,
+    The calibrated modes, ``warn`` and ``proven`` need ``sensed`` (bool: Sensor data cover the cell,
     the Actor has not seen it) and ``seen`` (bool: the Actor observed it exactly)."""
     if mode == "decode":
         return xhat
@@ -79,6 +85,10 @@ def plan_values(mode: str, xhat: np.ndarray, lower: np.ndarray, upper: np.ndarra
         return np.where(undecided, np.minimum(xhat, eps), xhat)
     if mode == "floor":
         return np.where(undecided, np.maximum(xhat, PRIOR_MEAN), xhat)
+    if mode == "proven":
+        if sensed is None:
+            raise ValueError(f"plan_on {mode!r} needs the sensed cells")
+        return np.where(sensed & (lower <= eps), PRIOR_MEAN, xhat)
     if mode == "warn":
         if sensed is None:
             raise ValueError(f"plan_on {mode!r} needs the sensed cells")

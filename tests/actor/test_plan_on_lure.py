@@ -85,7 +85,7 @@ def test_the_papers_planner_is_lured_into_the_window_and_pays_for_it():
 
 @pytest.mark.parametrize(
     "mode", ["floor", "interval", "interval-calibrated", "clip-calibrated", "calibrated",
-             "lower", "warn"])
+             "lower", "warn", "proven"])
 def test_uncertainty_aware_modes_go_straight(mode):
     cost, traj, first = _walk(mode, informed=True)
     assert first == tuple((1, col) for col in range(W))
@@ -143,7 +143,8 @@ def test_a_coarse_wall_hides_the_corridor_from_xhat_planners(mode):
     assert len(traj) > 25
 
 
-@pytest.mark.parametrize("mode", ["interval", "interval-calibrated", "clip-calibrated", "lower"])
+@pytest.mark.parametrize("mode", ["interval", "interval-calibrated", "clip-calibrated", "lower",
+                                  "proven"])
 def test_interval_modes_find_the_corridor(mode):
     assert _corridor_walk(mode, informed=True) == [(4, c) for c in range(HW)]
 
@@ -160,7 +161,7 @@ def test_interval_modes_find_the_corridor(mode):
 # means 4 unknown cells round column 20 ((3, 20), (2, 20), (1, 20), (0, 20)) while the
 # seen row 1 needs 2: 2 x 0.5 = 1 is the price of 40 seen cells, so it walks back along
 # row 3 and up to row 1 (34 cells) and along row 1: 61 cells, not 21. ``warn`` prices
-# the mapped cells as unknown ground, and goes straight.
+# the mapped cells as unknown ground, and goes straight; so does ``proven``.
 DH, DW = 11, 21
 
 
@@ -198,5 +199,6 @@ def test_a_mapped_detour_lures_planners_that_price_it_at_xhat(mode):
     assert len(traj) == 61
 
 
-def test_warn_is_not_lured_by_the_mapped_detour():
-    assert _detour_walk("warn", informed=True) == [(0, c) for c in range(DW)]
+@pytest.mark.parametrize("mode", ["warn", "proven"])
+def test_warn_and_proven_are_not_lured_by_the_mapped_detour(mode):
+    assert _detour_walk(mode, informed=True) == [(0, c) for c in range(DW)]

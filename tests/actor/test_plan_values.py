@@ -82,6 +82,18 @@ def test_warn_never_prices_sensor_data_below_the_prior():
                        sensed=np.zeros_like(sensed)).tolist() == x.tolist()
 
 
+def test_proven_keeps_only_proved_walls():
+    # the cells of the warn test: only the proved wall (lower 0.9 > eps) keeps its xhat
+    x = np.array([[0.1, 0.3, 0.02, 0.95, 0.7, 0.5]])
+    lower = np.array([[0.1, 0.0, 0.0, 0.9, 0.0, 0.0]])
+    upper = np.array([[0.1, 1.0, 0.04, 1.0, 1.0, 1.0]])
+    sensed = np.array([[False, True, True, True, True, False]])
+    y = plan_values("proven", x, lower, upper, eps=EPS, sensed=sensed)
+    assert y.tolist() == [[0.1, 0.5, 0.5, 0.95, 0.5, 0.5]]
+    with pytest.raises(ValueError, match="sensed"):
+        plan_values("proven", x, lower, upper, eps=EPS)
+
+
 def test_calibrated_mean_is_capped_at_eps_and_defaults_to_the_prior():
     assert calibrated_mean(np.array([0.9, 0.9]), np.array([True, True]), eps=EPS) == EPS
     assert calibrated_mean(np.array([0.9]), np.array([False]), eps=EPS) == 0.5
