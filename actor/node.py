@@ -23,7 +23,7 @@ from actor.planner import plan_path
 from common.action_selector import apply_sensor_move, sensor_action_selector
 from common.codebook import Codebook
 from common.codec import CodecError, PayloadFormat, decode_message, to_abstraction
-from common.decoder_incremental import IncrementalDecoder
+from common.decoding import IncrementalDecoder
 from common.grid import Cell
 from common.messages import PlanMessage, sensor_id_from_key
 from common.methods import Selection

@@ -16,13 +16,11 @@ import time
 
 import numpy as np
 
-import common.decoder as decoder_module
 from common.argtypes import nonneg_int, pos_int
+from common.decoding import ActiveSet, active_set_newton, clarabel_calls, kkt_residuals
 from common.maps import default_map
 from common.methods import method
 from common.params import Params
-from common.projection import ActiveSet, kkt_residuals
-from common.projection_newton import active_set_newton
 from sim.episode import run_episode
 from sim.experiments import SCENARIOS, episode_starts
 
@@ -40,21 +38,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def record_clarabel_components(grid, params: Params, starts) -> list[tuple]:
     """Every ``(problem, answer, seconds)`` the decoder gave Clarabel in one l = 10 episode:
-    the encoder's and the Actor's (step 5 of :func:`common.decoder.decode`)."""
-    seen: list[tuple] = []
-    original = decoder_module._clarabel_path
-
-    def recording(p, x0, keep):
-        t0 = time.perf_counter()
-        x, status = original(p, x0, keep)
-        seen.append((p.bp, x.copy(), time.perf_counter() - t0))
-        return x, status
-
-    decoder_module._clarabel_path = recording
-    try:
+    the encoder's and the Actor's (step 5 of :func:`common.decoding.decode`)."""
+    with clarabel_calls() as seen:
         run_episode(grid, params.replace(ell=10), method("tde"), starts)
-    finally:
-        decoder_module._clarabel_path = original
     return seen
 
 
@@ -66,9 +52,9 @@ def polish_errors(components: list[tuple], rng: np.random.Generator, sample: int
     """The errors of Clarabel's answers on a sample of ``components``.
 
     Each sampled answer is polished with the active-set Newton method
-    (:func:`common.projection_newton.active_set_newton`, from the constraints the answer
+    (:func:`common.decoding.active_set_newton`, from the constraints the answer
     holds to within 1e-7). Where the polished point is certified (its active set settled
-    and every KKT residual of :func:`common.projection.kkt_residuals` below ``POLISH_TOL``)
+    and every KKT residual of :func:`common.decoding.kkt_residuals` below ``POLISH_TOL``)
     it is the optimum to within rounding, and its distance to Clarabel's answer (max over
     cells) is that answer's error: the median, 90th and 99th percentiles and maximum, the
     share certified, and the median time of a component's Clarabel solve and of its

@@ -1,7 +1,7 @@
 """``tde bench decoder``: our decoder against the direct whole-map model, in one run.
 
 On a seeded case (:func:`build_case`), exact and quantised, side by side
-(:func:`measure_mode`): one full decode by :func:`common.decoder.decode` against the direct
+(:func:`measure_mode`): one full decode by :func:`common.decoding.decode` against the direct
 cvxpy + Clarabel model (:func:`direct_decode`), the median encoder step
 (:func:`encoder_steps`), and the largest difference between the two answers. All in one
 process on one core (:func:`run`). Measured figures: ``README.md``, "Benchmarks".
@@ -173,7 +173,7 @@ def encoder_steps(case: BenchCase, *, quantised: bool,
     Sensor's 20-step history plus the uncertainty bound (the base decode, which the
     running encoder has cached from its previous step, is done before the clock starts)."""
     from common.codebook import default_codebook
-    from common.decoder_incremental import IncrementalDecoder
+    from common.decoding import IncrementalDecoder
 
     K = len(default_codebook())
     times = []
@@ -198,7 +198,7 @@ def measure_mode(case: BenchCase, *, quantised: bool, repeats: int) -> dict[str,
     model construction to solution), their ratio and the ratio against Clarabel's own
     solve time on the direct model; the median encoder step (3 Sensors x 5 sampled
     steps); the largest difference between the two answers."""
-    from common.decoder import decode
+    from common.decoding import decode
 
     mode = "quantised" if quantised else "exact"
     cs = actor_set(case, quantised=quantised)

@@ -19,12 +19,11 @@ import sys
 import time
 
 from common.argtypes import nonneg_int, pos_int
-from common.decoder import CLARABEL_SETTINGS
+from common.decoding import CLARABEL_SETTINGS, solver_clock
 from common.grid import Cell, GridMap
 from common.maps import default_map
 from common.methods import method
 from common.params import Params
-from common.solver import solver_clock
 from sim.episode import run_episode
 from sim.experiments import SCENARIOS, Variant, episode_starts
 
@@ -76,7 +75,7 @@ PARTS = (
     ("actor_decode", "actor/node.py", "estimate"),
     ("planner", "actor/planner.py", "plan_path"),
     ("action_selection", "common/action_selector.py", "sensor_action_selector"),
-    ("clarabel", "common/solver.py", "solve_conic"),
+    ("clarabel", "common/decoding/solver.py", "solve_conic"),
 )
 
 
@@ -123,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     both square directions) divides the summed episode times by ``--workers`` (the pool
     has no other overhead worth counting at this scale). ``projected_clarabel_s`` is the
     same projection of the time inside Clarabel's own calls
-    (:func:`common.solver.solver_clock`: constructor and solve, not the adapter's Python):
+    (:func:`common.decoding.solver_clock`: constructor and solve, not the adapter's Python):
     as long as the decoder solves the same problems with Clarabel, no speed-up of the
     Python side can go below it.
     """

@@ -19,7 +19,7 @@ from common.codebook import Codebook
 from common.codec import PayloadFormat, SensorMessage, encode_message, to_abstraction
 from common.compression import compress
 from common.constraints import Abstraction
-from common.decoder_incremental import IncrementalDecoder
+from common.decoding import IncrementalDecoder
 from common.grid import Cell, window_indices
 from common.params import Params
 
@@ -121,9 +121,9 @@ class Encoder:
         nothing to compare with). Ties go to the smallest theta (the first of ``thetas``).
 
         Pruning (``prune``, exact): ``H`` needs no decode
-        (:meth:`~common.decoder_incremental.IncrementalDecoder.uncertainty_bound_with`), and
+        (:meth:`~common.decoding.IncrementalDecoder.uncertainty_bound_with`), and
         a candidate changes ``xhat`` only on the cells
-        :meth:`~common.decoder_incremental.IncrementalDecoder.changed_cells` names, so
+        :meth:`~common.decoding.IncrementalDecoder.changed_cells` names, so
         ``lambda(theta) + beta D_out + (1 - beta) H(theta)``, ``D_out`` summed over the other
         cells with the set's own decode, is a lower bound of ``J(theta)``. Candidates are
         decoded best bound first (ties by theta's rank); once a bound exceeds the best J so

@@ -6,7 +6,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from bench.accuracy import polish_errors
-from common.projection import BallProjection
+from common.decoding import BallProjection
 
 
 def two_cells() -> BallProjection:

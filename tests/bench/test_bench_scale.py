@@ -13,10 +13,10 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import breadth_first_order, dijkstra
 
 import bench.scale as scale
-import common.decoder_incremental as di
-import common.projection_clarabel as pc
+import common.decoding.conic as pc
 from actor import planner as pl
 from bench.scale import Config, measure, setup, timed_rounds
+from common.decoding import IncrementalDecoder
 from common.uncertainty import bound_from_interval, observe, tighten
 from common.weights import _check_path, nearest_node_pairs, path_weights
 from sim.episode import run_episode
@@ -175,7 +175,7 @@ def test_bfs_depth_equals_unweighted_dijkstra():
 
 
 def _reference_classes(p):
-    """common.projection_clarabel.symmetry_classes as a loop over the variables."""
+    """common.decoding.conic.symmetry_classes as a loop over the variables."""
     Gc = sp.csc_matrix(p.G)
     Gc.sort_indices()
     ind, dat, ptr = Gc.indices, Gc.data, Gc.indptr
@@ -201,7 +201,7 @@ def test_symmetry_classes_and_candidate_bounds_equal_their_direct_forms(monkeypa
         problems.append(p)
         return classes(p)
 
-    with_candidate = di.IncrementalDecoder.uncertainty_bound_with
+    with_candidate = IncrementalDecoder.uncertainty_bound_with
 
     def checked(self, cand):
         nonlocal bounds
@@ -215,7 +215,7 @@ def test_symmetry_classes_and_candidate_bounds_equal_their_direct_forms(monkeypa
         return got
 
     monkeypatch.setattr(pc, "symmetry_classes", recording)
-    monkeypatch.setattr(di.IncrementalDecoder, "uncertainty_bound_with", checked)
+    monkeypatch.setattr(IncrementalDecoder, "uncertainty_bound_with", checked)
     grid, params, meth, starts = setup(TINY[1], 0)
     timed_rounds(grid, params, meth, starts, rounds=8)
     assert problems and bounds

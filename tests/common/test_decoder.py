@@ -7,23 +7,22 @@ import pytest
 import scipy.sparse as sp
 
 from common.constraints import Abstraction, ConstraintSet
-from common.decoder import DecodeError, DecodeStatus, decode
-from common.decoder_incremental import IncrementalDecoder
-from common.projection import (
+from common.decoding import (
     ActiveSet,
     BallProjection,
+    DecodeError,
+    DecodeStatus,
+    IncrementalDecoder,
     Multipliers,
-    kkt_residuals,
-    project_affine,
-)
-from common.projection_clarabel import solve_ball_projection
-from common.projection_newton import active_set_newton
-from common.solver import (
     SolverError,
     SolverStatus,
-    map_status,
-    solve_conic,
+    active_set_newton,
+    decode,
+    kkt_residuals,
 )
+from common.decoding.conic import solve_ball_projection
+from common.decoding.projection import project_affine
+from common.decoding.solver import map_status, solve_conic
 from tests.reference_decoder import make_case, max_violation, objective, reference_decode
 
 OK = (DecodeStatus.OPTIMAL, DecodeStatus.ALMOST_OPTIMAL)
@@ -173,7 +172,7 @@ def test_degenerate_case_beats_an_inaccurate_reference(monkeypatch: pytest.Monke
     assert objective(r.xhat) <= objective(x_ref) + 1e-8
     np.testing.assert_allclose(r.xhat, x_ref, atol=1e-5)
     tighter = {"tol_gap_abs": 1e-13, "tol_gap_rel": 1e-13, "tol_feas": 1e-13, "max_iter": 1000}
-    monkeypatch.setattr("common.decoder.CLARABEL_SETTINGS", tighter)
+    monkeypatch.setattr("common.decoding.decoder.CLARABEL_SETTINGS", tighter)
     r_tight = decode(case.cs)
     assert max_violation(case.cs, r_tight.xhat) < 1e-11
     assert objective(r.xhat) <= objective(r_tight.xhat) + 1e-9

@@ -1,4 +1,4 @@
-"""The decoder's table and its exact simplifications (common.decoder_deduce)."""
+"""The decoder's table and its exact simplifications (common.decoding.deduce)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 
 from common.constraints import Abstraction, ConstraintSet
-from common.decoder import DecodeStatus, decode
-from common.decoder_deduce import drop_duplicates, table
-from common.decoder_incremental import IncrementalDecoder
+from common.decoding import DecodeStatus, IncrementalDecoder, decode
+from common.decoding.deduce import drop_duplicates, table
 from tests.reference_decoder import make_case, max_violation, objective, reference_decode
 
 OK = (DecodeStatus.OPTIMAL, DecodeStatus.ALMOST_OPTIMAL)

@@ -1,11 +1,12 @@
-"""``common.solver.solver_clock``: what it counts is what Clarabel reported, call by call."""
+"""``common.decoding.solver_clock``: what it counts is what Clarabel reported, call by call."""
 
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
 
-from common.solver import solve_conic, solver_clock
+from common.decoding import solver_clock
+from common.decoding.solver import solve_conic
 
 
 def _qp(center: float):

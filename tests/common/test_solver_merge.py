@@ -1,5 +1,5 @@
 """Clarabel on the merged problem (one unknown per class of interchangeable variables,
-:func:`common.projection_clarabel.symmetry_classes`) against the plain formulation: hand-worked
+:func:`common.decoding.conic.symmetry_classes`) against the plain formulation: hand-worked
 cases and the decoder's own quantised components."""
 
 from __future__ import annotations
@@ -8,11 +8,16 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-import common.decoder as decoder_module
-from common.decoder import CLARABEL_SETTINGS, decode
-from common.projection import BallProjection, Multipliers, kkt_residuals
-from common.projection_clarabel import solve_ball_projection, symmetry_classes
-from common.solver import SolverStatus
+from common.decoding import (
+    CLARABEL_SETTINGS,
+    BallProjection,
+    Multipliers,
+    SolverStatus,
+    clarabel_calls,
+    decode,
+    kkt_residuals,
+)
+from common.decoding.conic import solve_ball_projection, symmetry_classes
 from tests.reference_decoder import make_case
 
 OK = (SolverStatus.OPTIMAL, SolverStatus.ALMOST_OPTIMAL)
@@ -63,20 +68,14 @@ def test_hand_worked_case_with_the_cone_binding() -> None:
 
 
 @pytest.mark.parametrize("seed", [0, 3])
-def test_merged_and_plain_formulations_agree_on_decoder_components(seed, monkeypatch) -> None:
+def test_merged_and_plain_formulations_agree_on_decoder_components(seed) -> None:
     """Every quantised component the decoder sends to Clarabel in a random case: the
     merged problem has fewer unknowns and the same answer (to Clarabel's accuracy), and
     its multipliers, mapped back, certify it as well as the plain ones do."""
-    seen: list[BallProjection] = []
-    original = decoder_module._clarabel_path
-
-    def record(p, x0, keep):
-        seen.append(p.bp)
-        return original(p, x0, keep)
-
-    monkeypatch.setattr(decoder_module, "_clarabel_path", record)
     case = make_case(seed, observe=2, steps=8, quantum=1 / 255, var_quantum=0.25 / 255)
-    decode(case.cs)
+    with clarabel_calls() as calls:
+        decode(case.cs)
+    seen: list[BallProjection] = [p for p, _x, _s in calls]
     assert seen
     merged_smaller = 0
     for p in seen:
@@ -113,19 +112,19 @@ def test_direct_csc_is_scipys_canonical_form_and_triu_is_kept_when_needed():
     """The adapter's CSC builder gives exactly what scipy's COO conversion gives (same
     indptr, sorted indices, data), and the upper-triangle shortcut only passes matrices
     that are already upper triangular."""
-    from common.projection_clarabel import _csc
-    from common.solver import _upper_csc
+    from common.decoding.conic import csc_from_entries
+    from common.decoding.solver import upper_csc
 
     rng = np.random.default_rng(7)
     flat = rng.choice(40 * 30, size=300, replace=False)
     rows, cols = flat // 30, flat % 30
     data = rng.normal(size=300)
-    ours = _csc(rows, cols, data, (40, 30))
+    ours = csc_from_entries(rows, cols, data, (40, 30))
     ref = sp.csc_matrix((data, (rows, cols)), shape=(40, 30))
     assert np.array_equal(ours.indptr, ref.indptr)
     assert np.array_equal(ours.indices, ref.indices)
     assert np.array_equal(ours.data, ref.data)
     full = sp.csc_matrix(np.array([[2.0, 1.0], [1.0, 3.0]]))
-    assert _upper_csc(full).toarray().tolist() == [[2.0, 1.0], [0.0, 3.0]]
+    assert upper_csc(full).toarray().tolist() == [[2.0, 1.0], [0.0, 3.0]]
     upper = sp.csc_matrix(np.array([[2.0, 1.0], [0.0, 3.0]]))
-    assert _upper_csc(upper) is upper
+    assert upper_csc(upper) is upper

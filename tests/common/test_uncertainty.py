@@ -8,8 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from common.constraints import Abstraction, ConstraintSet
-from common.decoder import decode
-from common.decoder_incremental import IncrementalDecoder
+from common.decoding import IncrementalDecoder, decode
 from common.uncertainty import uncertainty_bound, uncertainty_interval
 from tests.reference_decoder import (
     make_case,

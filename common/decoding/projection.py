@@ -7,8 +7,8 @@ bounds, centred at ``o_i`` in exact mode or at the group's own mean when quantis
 :func:`kkt_residuals` certifies an answer whichever method produced it;
 :func:`project_affine` is the closed-form solution when only equalities are active;
 :class:`ActiveSet` names which constraints hold with equality (a guess for
-:func:`common.projection_newton.active_set_newton`). Clarabel lives in :mod:`common.solver`
-and :mod:`common.projection_clarabel`.
+:func:`common.decoding.newton.active_set_newton`). Clarabel lives in :mod:`common.decoding.solver`
+and :mod:`common.decoding.conic`.
 Units: map values in [0, 1]; radii in value units.
 """
 

@@ -1,6 +1,6 @@
 """The encoder's decoder: a growing constraint set with cached component solutions.
 
-:class:`IncrementalDecoder` solves Eq. (decod_paper) like :func:`common.decoder.decode`
+:class:`IncrementalDecoder` solves Eq. (decod_paper) like :func:`common.decoding.decoder.decode`
 (same deductions, components and solvers) but keeps what it learnt between calls:
 component solutions are cached by content, and ``decode_with(candidate)`` re-solves
 only the components the candidate touches (the values the set's deductions fixed
@@ -9,7 +9,7 @@ solution and for the other candidates tried on the same set (cones found binding
 earlier sets are not kept: a larger seed makes every solve slower).
 ``changed_cells(candidate)`` names the cells where such a decode may differ from the
 set's own; the encoder's pruning bound (:mod:`sensor.encoder`) rests on it.
-Units: map values (and the estimate) in [0, 1], as in :mod:`common.decoder`.
+Units: map values (and the estimate) in [0, 1], as in :mod:`common.decoding.decoder`.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from dataclasses import replace
 import numpy as np
 
 from common.constraints import Abstraction, ConstraintSet
-from common.decoder import _RANK, DecodeResult, _solve, _Warm
-from common.decoder_deduce import Table, concat, one_table, table
+from common.decoding.decoder import STATUS_RANK, DecodeResult, Warm, solve_table
+from common.decoding.deduce import Table, concat, one_table, table
 from common.uncertainty import bound_from_interval, member_bounds, observe, tighten
 
 __all__ = ["IncrementalDecoder"]
@@ -39,7 +39,7 @@ class IncrementalDecoder:
         self._table: Table | None = None
         self._cache: dict[bytes, tuple] = {}
         self._result: DecodeResult | None = None
-        self._warm: _Warm | None = None
+        self._warm: Warm | None = None
         self._siblings = np.zeros(0, dtype=bool)  # cones binding for a candidate, by table row
         self._lower = np.zeros(n_cells)  # Eq. (x_bounds) of what was added, before observations
         self._upper = np.ones(n_cells)
@@ -73,7 +73,8 @@ class IncrementalDecoder:
     def decode(self) -> DecodeResult:
         if self._result is None:
             self._siblings = np.zeros(0, dtype=bool)  # the set changed: forget the siblings
-            self._result, self._warm = _solve(self._base(), self._cs.exact, self._cache, self._warm)
+            self._result, self._warm = solve_table(self._base(), self._cs.exact, self._cache,
+                                                   self._warm)
         return self._result
 
     def decode_with(self, candidate: Abstraction) -> DecodeResult:
@@ -84,14 +85,14 @@ class IncrementalDecoder:
         w, base = self._warm, self._base()
         cand = one_table(candidate, len(self._parts))
         if w is None or w.infeasible:
-            return _solve(concat([base, cand]), self._cs.exact, self._cache, w)[0]
+            return solve_table(concat([base, cand]), self._cs.exact, self._cache, w)[0]
         # only the components the candidate touches change; the values the deductions
         # fixed are implied by the set, so they enter as exact observations
         touched, part = self._touched_part(candidate.cells)
         if self._siblings.size != base.n_groups:
             self._siblings = np.zeros(base.n_groups, dtype=bool)
         seed = replace(w, cone_active=w.cone_active | self._siblings)
-        res, learnt = _solve(concat([part, cand]), w.fixed, self._cache, seed)
+        res, learnt = solve_table(concat([part, cand]), w.fixed, self._cache, seed)
         self._siblings |= learnt.cone_active[: base.n_groups]
         xhat = w.x.copy()
         cells = np.unique(np.concatenate([part.cells, cand.cells]))
@@ -99,7 +100,7 @@ class IncrementalDecoder:
         worst = res.status
         for k, st in enumerate(w.comp_status):
             if k not in touched:
-                worst = max(worst, st, key=_RANK.__getitem__)
+                worst = max(worst, st, key=STATUS_RANK.__getitem__)
         return DecodeResult(
             xhat,
             worst,

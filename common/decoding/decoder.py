@@ -5,19 +5,23 @@ Eq. (constraints_abstraction), exact or quantised, the exact observations and th
 ``0 <= x <= 1`` (map values in [0, 1], variances in value units squared). Infeasible data
 give ``DecodeStatus.INFEASIBLE``, never an exception; the steps of the solve are listed in
 :func:`decode`. The encoder's growing, cached form is
-:class:`common.decoder_incremental.IncrementalDecoder`.
+:class:`common.decoding.incremental.IncrementalDecoder`.
 """
 
 from __future__ import annotations
 
+import contextlib
+import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
 
 from common.constraints import ConstraintSet
-from common.decoder_components import Problem, assemble, bad_components, component_keys, subset
-from common.decoder_deduce import (
+from common.decoding.components import Problem, assemble, bad_components, component_keys, subset
+from common.decoding.conic import solve_ball_projection_lazily
+from common.decoding.deduce import (
     INFEAS_TOL,
     DecodeError,
     Table,
@@ -26,12 +30,11 @@ from common.decoder_deduce import (
     table,
     verify_fixed,
 )
-from common.projection import ActiveSet, Multipliers, project_affine
-from common.projection_clarabel import solve_ball_projection_lazily
-from common.projection_newton import active_set_newton
-from common.solver import SolverStatus
+from common.decoding.newton import active_set_newton
+from common.decoding.projection import ActiveSet, BallProjection, Multipliers, project_affine
+from common.decoding.solver import SolverStatus
 
-__all__ = ["DecodeError", "DecodeResult", "DecodeStatus", "decode"]
+__all__ = ["DecodeError", "DecodeResult", "DecodeStatus", "clarabel_calls", "decode"]
 
 _CACHE_MAX = 4096
 # Clarabel's tolerances tightened from 1e-8 to 1e-10: exact components left to Clarabel have
@@ -53,7 +56,7 @@ class DecodeStatus(Enum):
     INFEASIBLE = "infeasible"
 
 
-_RANK = {s: r for r, s in enumerate(DecodeStatus)}
+STATUS_RANK = {s: r for r, s in enumerate(DecodeStatus)}
 _FROM_SOLVER = {
     SolverStatus.OPTIMAL: DecodeStatus.OPTIMAL,
     SolverStatus.ALMOST_OPTIMAL: DecodeStatus.ALMOST_OPTIMAL,
@@ -111,6 +114,27 @@ def _clarabel_path(
     return np.clip(np.nan_to_num(sol.x, nan=0.5), p.bp.lo, p.bp.hi), _FROM_SOLVER[sol.status]
 
 
+@contextlib.contextmanager
+def clarabel_calls() -> Iterator[list[tuple[BallProjection, np.ndarray, float]]]:
+    """Within the block, every component the decoder gives Clarabel (step 5) is recorded
+    as ``(problem, answer, seconds)`` in the yielded list (for benchmarks and tests)."""
+    global _clarabel_path
+    seen: list[tuple[BallProjection, np.ndarray, float]] = []
+    original = _clarabel_path
+
+    def recording(p: Problem, x0: np.ndarray, keep: np.ndarray):
+        t0 = time.perf_counter()
+        x, status = original(p, x0, keep)
+        seen.append((p.bp, x.copy(), time.perf_counter() - t0))
+        return x, status
+
+    _clarabel_path = recording
+    try:
+        yield seen
+    finally:
+        _clarabel_path = original
+
+
 @dataclass
 class _Tally:
     fast: int = 0
@@ -126,7 +150,7 @@ def _solve_components(
     status: list,
     tally: _Tally,
     messages: list[str],
-    warm: _Warm | None,
+    warm: Warm | None,
 ) -> None:
     """Steps 4-5 on the components ``todo``; fills ``x`` (per variable) and ``status``.
 
@@ -168,7 +192,7 @@ def _solve_components(
 
 
 @dataclass(frozen=True)
-class _Warm:
+class Warm:
     """What a decode of a set learnt: ``xhat``, the cones held tightly (by table row),
     the values the deductions fixed (NaN elsewhere), the component of every free cell
     (-1 elsewhere) and each component's status."""
@@ -189,9 +213,11 @@ def _spans(p: Problem) -> list[np.ndarray]:
     return [by_comp[a:b] for a, b in zip((ends - count).tolist(), ends.tolist(), strict=True)]
 
 
-def _solve(
-    tab: Table, exact: np.ndarray, cache: dict[bytes, tuple] | None, warm: _Warm | None = None
-) -> tuple[DecodeResult, _Warm]:
+def solve_table(
+    tab: Table, exact: np.ndarray, cache: dict[bytes, tuple] | None, warm: Warm | None = None
+) -> tuple[DecodeResult, Warm]:
+    """Steps 1-5 of :func:`decode` on ``tab`` with the exact observations ``exact``; the
+    result and what it learnt (``cache``: component solutions by content key)."""
     xhat = np.full(exact.size, 0.5)
     seen = ~np.isnan(exact)
     xhat[seen] = np.clip(exact[seen], 0.0, 1.0)
@@ -205,11 +231,11 @@ def _solve(
             f"{int(np.flatnonzero(out)[0])}"
         )
     if tab.n_groups == 0 and not messages:
-        return DecodeResult(xhat, DecodeStatus.OPTIMAL, 0, 0, 0), _Warm(
+        return DecodeResult(xhat, DecodeStatus.OPTIMAL, 0, 0, 0), Warm(
             xhat, np.zeros(0, bool), exact.copy(), np.full(exact.size, -1), (), False
         )
     if tab.n_groups == 0:
-        return DecodeResult(xhat, DecodeStatus.INFEASIBLE, 0, 0, 0, tuple(messages)), _Warm(
+        return DecodeResult(xhat, DecodeStatus.INFEASIBLE, 0, 0, 0, tuple(messages)), Warm(
             xhat, np.zeros(0, bool), exact.copy(), np.full(exact.size, -1), (), True
         )
     tab = drop_duplicates(tab)
@@ -241,7 +267,7 @@ def _solve(
                 cache[keys[k]] = (x[span[k]].copy(), status[k])
     xhat[p.vcell] = x
     for st in set(status):
-        worst = max(worst, st, key=_RANK.__getitem__)
+        worst = max(worst, st, key=STATUS_RANK.__getitem__)
     v = p.bp.cone_vectors(x)
     nv = np.sqrt(np.bincount(p.bp.cone, weights=v * v, minlength=p.cgid.size))
     active = np.zeros(tab.n_groups, dtype=bool)
@@ -260,7 +286,7 @@ def _solve(
     fixed[ids] = val
     comp = np.full(exact.size, -1)
     comp[p.vcell] = p.vcomp
-    return result, _Warm(xhat, active, fixed, comp, tuple(status), bool(messages))
+    return result, Warm(xhat, active, fixed, comp, tuple(status), bool(messages))
 
 
 def decode(cs: ConstraintSet) -> DecodeResult:
@@ -276,30 +302,30 @@ def decode(cs: ConstraintSet) -> DecodeResult:
 
     1. cells in no constraint stay 1/2; exactly observed cells are fixed; a quantised
        compressed cell received twice with the same members and values counts once
-       (:func:`common.decoder_deduce.drop_duplicates`; exact ones are kept);
-    2. exact deductions (:mod:`common.decoder_deduce`) to a fixpoint: an exact group with
+       (:func:`common.decoding.deduce.drop_duplicates`; exact ones are kept);
+    2. exact deductions (:mod:`common.decoding.deduce`) to a fixpoint: an exact group with
        ``V_i <= ZERO_VARIANCE`` is constant ``o_i``; an exact group with one free cell left
        fixes it; contradictions (a cell pinned to two values, a fully fixed group off its
        mean or over its variance, a value outside [0, 1]) beyond ``INFEAS_TOL`` are
        infeasible;
     3. the rest splits into connected components (compressed cells sharing free cells;
-       :func:`common.decoder_components.assemble`, where a quantised group with one free
+       :func:`common.decoding.components.assemble`, where a quantised group with one free
        cell left becomes a box bound on that cell);
     4. components with only exact means: the minimum-norm projection of 1/2 onto the mean
-       equalities (:func:`common.projection.project_affine`), *certified* when the box and
+       equalities (:func:`common.decoding.projection.project_affine`), *certified* when the box and
        every variance cone hold at it (the KKT conditions with zero multipliers on them,
-       :func:`common.projection.kkt_residuals` to ``CERT_TOL``); those it does not certify
+       :func:`common.decoding.projection.kkt_residuals` to ``CERT_TOL``); those it does not certify
        go to the active-set Newton method from what the projection violates
-       (:func:`common.projection_newton.active_set_newton`), certified the same way;
+       (:func:`common.decoding.newton.active_set_newton`), certified the same way;
     5. the rest (quantised means, uncertified) goes to Clarabel through
-       :func:`common.projection_clarabel.solve_ball_projection_lazily`: cones are added as
+       :func:`common.decoding.conic.solve_ball_projection_lazily`: cones are added as
        the answer violates them, so only the binding ones reach the solver, and with
        quantised means interchangeable cells
-       (:func:`common.projection_clarabel.symmetry_classes`) share one unknown; tolerances
+       (:func:`common.decoding.conic.symmetry_classes`) share one unknown; tolerances
        ``CLARABEL_SETTINGS`` (1e-10).
 
     Infeasible data give ``DecodeStatus.INFEASIBLE`` with messages naming the abstractions
     or component, never an exception; malformed input (NaN or negative data, an infinite
     exact observation) raises :class:`DecodeError`.
     """
-    return _solve(table(cs.abstractions), cs.exact, None)[0]
+    return solve_table(table(cs.abstractions), cs.exact, None)[0]

@@ -1,4 +1,5 @@
-"""The decoder's input table and its exact deductions (steps 1-2 of :func:`common.decoder.decode`).
+"""The decoder's input table and its exact deductions (steps 1-2 of
+:func:`common.decoding.decoder.decode`).
 
 The compressed cells of many abstractions are concatenated into one :class:`Table`
 (one row per compressed cell ``i``: members, ``N_i``, ``o_i``, ``V_i``, tolerances, and

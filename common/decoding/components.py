@@ -1,7 +1,7 @@
 """The QP left after the decoder's deductions, split into connected components
-(steps 3-4 of :mod:`common.decoder`).
+(steps 3-4 of :mod:`common.decoding.decoder`).
 
-:func:`assemble` builds one :class:`common.projection.BallProjection` over the free cells
+:func:`assemble` builds one :class:`common.decoding.projection.BallProjection` over the free cells
 (mean rows ``o_i - tol <= A_i x <= o_i + tol`` of the compressed cells with two or more
 free cells, box bounds from those with one, a variance cone per compressed cell of size
 > 1) and labels every variable, row and cone with its component (compressed cells sharing
@@ -18,8 +18,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from common.decoder_deduce import INFEAS_TOL, Table
-from common.projection import BallProjection, Multipliers, kkt_residuals
+from common.decoding.deduce import INFEAS_TOL, Table
+from common.decoding.projection import BallProjection, Multipliers, kkt_residuals
 
 CERT_TOL = 1e-9  # feasibility / multiplier-sign tolerance of the certificates
 

@@ -1,4 +1,4 @@
-"""The active-set Newton method on a :class:`common.projection.BallProjection`.
+"""The active-set Newton method on a :class:`common.decoding.projection.BallProjection`.
 
 The projection is one component of Eq. (decod_paper) over the sets of
 Eq. (constraints_abstraction); units as there: map values in [0, 1], radii in value units.
@@ -6,7 +6,7 @@ Eq. (constraints_abstraction); units as there: map values in [0, 1], radii in va
 Each round solves the KKT equations of a guessed active set (rows and box bounds as
 equalities, cones as ``||v_g||^2 = r_g^2``) by Newton's method, then drops constraints
 with a wrong-sign multiplier and adds the violated ones. Fast when the guess is nearly
-right; the caller certifies the answer with :func:`common.projection.kkt_residuals`.
+right; the caller certifies the answer with :func:`common.decoding.projection.kkt_residuals`.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from common.projection import ActiveSet, BallProjection, Multipliers
+from common.decoding.projection import ActiveSet, BallProjection, Multipliers
 
 _DENSE_KKT_MAX = 400  # dense LU of the active-set KKT matrix up to this size
 

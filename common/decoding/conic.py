@@ -1,11 +1,11 @@
-"""The decoder's projection problem through Clarabel (the adapter :mod:`common.solver`).
+"""The decoder's projection problem through Clarabel (the adapter :mod:`common.decoding.solver`).
 
 :func:`solve_ball_projection` / :func:`solve_ball_projection_lazily` solve a
-:class:`common.projection.BallProjection` (one component of Eq. (decod_paper) over the
-sets of Eq. (constraints_abstraction)) with :func:`common.solver.solve_conic`, one unknown
+:class:`common.decoding.projection.BallProjection` (one component of Eq. (decod_paper) over the
+sets of Eq. (constraints_abstraction)) with :func:`common.decoding.solver.solve_conic`, one unknown
 per class of interchangeable variables (:func:`symmetry_classes`). The problem, its
-certificate and the other methods live in :mod:`common.projection` and
-:mod:`common.projection_newton`. Units: map values in [0, 1], radii in value units.
+certificate and the other methods live in :mod:`common.decoding.projection` and
+:mod:`common.decoding.newton`. Units: map values in [0, 1], radii in value units.
 """
 
 from __future__ import annotations
@@ -13,11 +13,11 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from common.projection import BallProjection, Multipliers
-from common.solver import ConicSolution, SolverStatus, solve_conic
+from common.decoding.projection import BallProjection, Multipliers
+from common.decoding.solver import ConicSolution, SolverStatus, solve_conic
 
 
-def _csc(
+def csc_from_entries(
     rows: np.ndarray, cols: np.ndarray, data: np.ndarray, shape: tuple[int, int]
 ) -> sp.csc_matrix:
     """CSC from distinct ``(row, col)`` entries, rows sorted within each column (the form
@@ -82,7 +82,7 @@ def solve_ball_projection(
     coefficient the sum over the class, and a class's ``w`` entries in a cone one entry
     ``sqrt(w) (z_k - m_g)`` (the same norm); the problem is the same, only smaller.
     Returns the solution (``x`` cut to the n variables) and its multipliers in the
-    convention of :func:`common.projection.kkt_residuals`.
+    convention of :func:`common.decoding.projection.kkt_residuals`.
     """
     n, C = p.n, p.radius.size
     cls, w = symmetry_classes(p) if merge else (np.arange(n), np.ones(n, dtype=np.int64))
@@ -152,7 +152,8 @@ def solve_ball_projection(
     cols += [evar[free], mcol[cone[cc]]]
     data += [-wt[free], wt[cc]]
     b = np.concatenate([b_lin, b_soc])
-    A = _csc(np.concatenate(rows), np.concatenate(cols), np.concatenate(data), (b.size, K + nq))
+    A = csc_from_entries(np.concatenate(rows), np.concatenate(cols), np.concatenate(data),
+                         (b.size, K + nq))
     P = sp.csc_matrix((w.astype(float), np.arange(K), np.r_[np.arange(K + 1), np.full(nq, K)]),
                       shape=(K + nq, K + nq))  # diag(w, 0): no entries for the centres
     sol = solve_conic(

@@ -8,7 +8,7 @@ status is mapped explicitly onto :class:`SolverStatus`; bad problem data or sett
 raise :class:`SolverError`. No other module talks to Clarabel. :func:`solver_clock`
 measures the time spent inside Clarabel's calls (for ``tde bench episode``).
 
-:mod:`common.projection_clarabel` writes the decoder's QP for it.
+:mod:`common.decoding.conic` writes the decoder's QP for it.
 """
 
 from __future__ import annotations
@@ -168,7 +168,7 @@ def solve_conic(
     opts = _settings(settings)
     try:
         data = (
-            _upper_csc(P),
+            upper_csc(P),
             np.asarray(q, dtype=np.float64),
             A if sp.issparse(A) and A.format == "csc" else sp.csc_matrix(A),
             np.asarray(b, dtype=np.float64),
@@ -198,7 +198,7 @@ def solve_conic(
     )
 
 
-def _upper_csc(P: sp.spmatrix) -> sp.csc_matrix:
+def upper_csc(P: sp.spmatrix) -> sp.csc_matrix:
     """The upper triangle of ``P`` in CSC form (``P`` itself when it is one already)."""
     if sp.issparse(P) and P.format == "csc" and P.has_sorted_indices:
         col = np.repeat(np.arange(P.shape[1]), np.diff(P.indptr))
