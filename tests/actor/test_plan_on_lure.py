@@ -154,14 +154,17 @@ def test_interval_modes_find_the_corridor(mode):
 # 21 cells along row 0. The Sensors sent three windows at full resolution (every cell
 # exact, proved free): rows 4-10, columns 0-6, 7-13 and 14-20. Eq. (cell_cost) prices
 # them 0.025 a cell against 0.525 for unknown ground, so a planner that prices proved-free
-# data at xhat (the paper's, ``floor``, ``interval``) goes down column 0 (the Actor sees
-# rows 0-2 there), along row 4 and up column 20: 0.075 + 0.525 + 21 x 0.025 + 4 x 0.525 =
-# 3.225 against 3 x 0.025 + 18 x 0.525 = 9.525 straight. It walks along row 3 (seen free
+# data at xhat (the paper's, ``floor``, ``interval``, ``interval-clip``) goes down column 0
+# (the Actor sees rows 0-2 there), along row 4 and up column 20:
+# 0.075 + 0.525 + 21 x 0.025 + 4 x 0.525 = 3.225 against 3 x 0.025 + 18 x 0.525 = 9.525
+# straight. It walks along row 3 (seen free
 # from row 3 itself) to column 17. There the walls of row 2 are in view, and going on
 # means 4 unknown cells round column 20 ((3, 20), (2, 20), (1, 20), (0, 20)) while the
 # seen row 1 needs 2: 2 x 0.5 = 1 is the price of 40 seen cells, so it walks back along
 # row 3 and up to row 1 (34 cells) and along row 1: 61 cells, not 21. ``warn`` prices
-# the mapped cells as unknown ground, and goes straight; so does ``proven``.
+# the mapped cells as unknown ground, and goes straight; so does ``proven``. The
+# calibrated modes and ``lower`` price unknown ground as cheap as the mapped cells (the
+# calibrated mean of all-free data is 0; ``lower`` is 0 everywhere) and go straight too.
 DH, DW = 11, 21
 
 
@@ -189,7 +192,7 @@ def _detour_walk(mode: str, informed: bool) -> list:
     return actor.trajectory
 
 
-@pytest.mark.parametrize("mode", ["decode", "floor", "interval"])
+@pytest.mark.parametrize("mode", ["decode", "floor", "interval", "interval-clip"])
 def test_a_mapped_detour_lures_planners_that_price_it_at_xhat(mode):
     assert _detour_walk(mode, informed=False) == [(0, c) for c in range(DW)]
     traj = _detour_walk(mode, informed=True)
@@ -199,6 +202,7 @@ def test_a_mapped_detour_lures_planners_that_price_it_at_xhat(mode):
     assert len(traj) == 61
 
 
-@pytest.mark.parametrize("mode", ["warn", "proven"])
-def test_warn_and_proven_are_not_lured_by_the_mapped_detour(mode):
+@pytest.mark.parametrize("mode", ["warn", "proven", "calibrated", "interval-calibrated",
+                                  "clip-calibrated", "lower"])
+def test_modes_that_price_unknown_ground_no_dearer_are_not_lured(mode):
     assert _detour_walk(mode, informed=True) == [(0, c) for c in range(DW)]
