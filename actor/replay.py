@@ -24,7 +24,7 @@ from actor.payload_log import (
     logged_rounds,
     mission_digest,
 )
-from common.bus import Message
+from common.transport.bus import Message
 from sim.episode import RoundRecord
 
 if TYPE_CHECKING:

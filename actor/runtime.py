@@ -24,7 +24,6 @@ from actor.runtime_report import (
     episode_result,
     runtime_extras,
 )
-from common.bus import Bus, Message
 from common.codebook import default_codebook
 from common.codec import PayloadFormat
 from common.grid import Cell
@@ -39,6 +38,7 @@ from common.messages import (
 )
 from common.methods import method
 from common.mission import Mission
+from common.transport.bus import Bus, Message
 from sim.episode import RoundRecord
 from sim.world import World
 

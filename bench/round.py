@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from common.tcp_relay import TcpRelay
+from common.transport.tcp_relay import TcpRelay
 
 
 class TimedRelay(TcpRelay):

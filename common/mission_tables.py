@@ -12,15 +12,15 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from common.grid import Cell
-from common.link_model import LinkBudget, LinkBudgetError
 from common.mission_fields import MissionError, _only, _Reader
+from common.transport.link_model import LinkBudget, LinkBudgetError
 
 MAX_SENSORS = 255  # the codec's header carries the Sensor id in one byte
 
 
 @dataclass(frozen=True, kw_only=True)
 class LinkConfig:
-    """A Sensor -> Actor link budget (payload bits; see common.link_model)."""
+    """A Sensor -> Actor link budget (payload bits; see common.transport.link_model)."""
 
     rate_bps: float | None = None
     burst_bits: int | None = None

@@ -105,9 +105,9 @@ def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
 
     Returns the bus, its framing-bytes function, the endpoints it listens on and the
     ``zenoh.Config`` it was opened with."""
-    from common.zenoh_bus import ZenohBus, ZenohBusError, framing_bytes
-    from common.zenoh_config import ZenohSettings, apply, endpoints_of, get, make_config
-    from common.zenoh_endpoints import check_endpoint, ephemeral_port
+    from common.transport.zenoh.bus import ZenohBus, ZenohBusError, framing_bytes
+    from common.transport.zenoh.config import ZenohSettings, apply, endpoints_of, get, make_config
+    from common.transport.zenoh.endpoints import check_endpoint, ephemeral_port
 
     net = mission.network
     if not args.zenoh_config:  # the mission's endpoints, named as the file names them

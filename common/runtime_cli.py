@@ -157,7 +157,7 @@ def write_actor_outputs(
 def tls_diagnosis(config: Any) -> Iterator[str]:
     """One line per ``tls/`` connect endpoint of ``config`` whose TLS handshake fails,
     each as soon as that endpoint's probe ends."""
-    from common.zenoh_tls_probe import diagnose_connect
+    from common.transport.zenoh.tls_probe import diagnose_connect
 
     for probe in diagnose_connect(config):
         if not probe.ok:

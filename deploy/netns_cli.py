@@ -17,7 +17,7 @@ import threading
 import time
 
 from common.errors import TdeError
-from common.tcp_relay import TcpRelay
+from common.transport.tcp_relay import TcpRelay
 from deploy.netns import (
     EmulatedNetwork,
     NetnsError,

@@ -20,7 +20,7 @@ from collections.abc import Collection, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-from common.tcp_relay import RelayCounts
+from common.transport.tcp_relay import RelayCounts
 from deploy.netns_errors import NetnsError
 from deploy.netns_system import _sh, _terminate
 
@@ -130,7 +130,7 @@ def apply_filters(ns: str, ruleset: str) -> None:
 class DelayRelay:
     """A delay relay process in the hub namespace; dial :meth:`endpoint` instead of the target.
 
-    A :class:`common.tcp_relay.TcpRelay` holding each chunk ``delay_ms`` each way.
+    A :class:`common.transport.tcp_relay.TcpRelay` holding each chunk ``delay_ms`` each way.
     """
 
     def __init__(self, proc: subprocess.Popen, address: str, port: int, delay_ms: float) -> None:

@@ -6,7 +6,7 @@ it sent in its own ``C^s_t`` and picks its next cell; an action moves ``sensor_s
 cells, and one that would leave the valid area is a STAY
 (:func:`common.action_selector.apply_sensor_move`, the rule the Actor predicts with).
 :class:`SensorLogic` holds no transport; :class:`SensorNode` binds it to a
-:class:`~common.bus.Bus` and a body.
+:class:`~common.transport.bus.Bus` and a body.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from typing import Protocol
 import numpy as np
 
 from common.action_selector import SensorAction, apply_sensor_move, select_sensor_actions
-from common.bus import Bus
 from common.codebook import Codebook
 from common.codec import PayloadFormat
 from common.errors import TdeError
@@ -27,6 +26,7 @@ from common.grid import Cell
 from common.messages import PLAN_KEY, MessageError, PlanMessage, sensor_key
 from common.methods import SensorPolicy
 from common.params import Params
+from common.transport.bus import Bus
 from common.weights import path_weights, task_driven_reward
 from sensor.encoder import Encoder
 

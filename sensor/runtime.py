@@ -1,7 +1,7 @@
 """The Sensor process loop: :class:`~sensor.node.SensorNode` on a bus, until the mission ends.
 
-:func:`run_sensor` is transport-free (any :class:`~common.bus.Bus`: Zenoh in ``tde sensor``,
-the in-memory hub in tests) and builds the node logic exactly as
+:func:`run_sensor` is transport-free (any :class:`~common.transport.bus.Bus`: Zenoh in
+``tde sensor``, the in-memory hub in tests) and builds the node logic exactly as
 :func:`sim.episode.sensor_fleet` does, so a lossless distributed run gives the in-process
 result bit for bit. Bodies: :class:`sim.world.SimulatedSensorBody` (direct kinematics) or
 :class:`VehicleBody`, a MAVLink copter through :class:`~sensor.vehicle_link.VehicleLink`
@@ -19,12 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from common.bus import Bus, ForwardingBus
 from common.codebook import Codebook, default_codebook
 from common.codec import PayloadFormat
 from common.errors import TdeError
 from common.grid import Cell
-from common.link_model import ThrottledBus, TokenBucketLink
 from common.messages import (
     ACTOR_PRESENCE_KEY,
     MessageError,
@@ -34,6 +32,8 @@ from common.messages import (
 )
 from common.methods import SensorPolicy, method, square_route
 from common.mission import Mission
+from common.transport.bus import Bus, ForwardingBus
+from common.transport.link_model import ThrottledBus, TokenBucketLink
 from sensor.node import BodyError, SensorLogic, SensorNode
 from sim.world import SimulatedSensorBody, World
 
@@ -239,7 +239,7 @@ def run_sensor(
 
     The steps: build the node logic as :func:`sim.episode.sensor_fleet` does for this id
     (same method, route, templates) unless ``logic`` is given; apply the mission's link
-    budget for ``s/<id>`` through :class:`common.link_model.ThrottledBus` (with
+    budget for ``s/<id>`` through :class:`common.transport.link_model.ThrottledBus` (with
     ``fit_templates`` the encoder only considers templates whose payload can pass it);
     declare the presence token ``l/s/<id>`` after subscribing to the plans (so an Actor
     that sees the token reaches the subscriber), then handle each plan with

@@ -21,13 +21,13 @@ import numpy as np
 from actor.diagnosis import RoundDiagnosis, diagnose_round, episode_diagnosis, templates_sent
 from actor.node import ActorLogic
 from actor.planner import path_cost
-from common.bus import InMemoryHub
 from common.codebook import Codebook, default_codebook
 from common.codec import PayloadFormat
 from common.grid import Cell, GridMap
 from common.messages import PLAN_KEY, PlanMessage
 from common.methods import Method, SensorPolicy, square_route
 from common.params import Params
+from common.transport.bus import InMemoryHub
 from sensor.node import SensorLogic, SensorNode
 from sim.world import SimulatedSensorBody, World
 

@@ -123,7 +123,7 @@ class Launch:
 
     def start_actor(self, attempts: int = 4, ready_timeout: float = 60.0) -> int:
         """Start the Actor on a free loopback port (retried if taken); returns the port."""
-        from common.zenoh_endpoints import free_tcp_port
+        from common.transport.zenoh.endpoints import free_tcp_port
 
         for _ in range(attempts):
             port = free_tcp_port()

@@ -1,7 +1,8 @@
 """The link-budget experiment: r_cost and r_bits against the Sensors' uplink rate (issue 6).
 
 Scenario 1 with l = 10 in-process, every Sensor's uplink through its own token bucket
-(:class:`common.link_model.TokenBucketLink`) on a virtual clock (:func:`run_link_episode`);
+(:class:`common.transport.link_model.TokenBucketLink`) on a virtual clock
+(:func:`run_link_episode`);
 ``--netns`` runs real processes with ``tbf`` shaping instead (:mod:`sim.link_budget_netns`).
 r_cost is Eq. (time_ratio); r_bits is Eq. (bit_ratio) against the same episode with
 unlimited links (:func:`summarise`). Rates in kbit/s (1000 bit/s), times in s. The model
@@ -18,10 +19,10 @@ from actor.planner import path_cost
 from common.codebook import default_codebook
 from common.codec import HEADER_BYTES
 from common.grid import Cell, GridMap
-from common.link_model import LinkBudget, TokenBucketLink
 from common.messages import PLAN_KEY
 from common.methods import method
 from common.params import Params
+from common.transport.link_model import LinkBudget, TokenBucketLink
 from sim.episode import episode_setup
 from sim.metrics import cost_ratios, mean_ci95
 

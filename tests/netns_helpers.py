@@ -91,7 +91,7 @@ TOOLS = textwrap.dedent(
         print(json.dumps(statistics.median(rtts)))
     elif tool == "zenoh_sub":  # listen_endpoint n -> one-way latencies in ms
         import zenoh
-        from common.zenoh_config import ZenohSettings, make_config
+        from common.transport.zenoh.config import ZenohSettings, make_config
         conf = make_config(ZenohSettings(listen=(args[0],), connect=()))
         lat = []
         with zenoh.open(conf) as session:
@@ -102,7 +102,7 @@ TOOLS = textwrap.dedent(
         print(json.dumps(lat))
     elif tool == "zenoh_pub":  # connect_endpoint: put the wall-clock time every 20 ms
         import zenoh
-        from common.zenoh_config import ZenohSettings, make_config
+        from common.transport.zenoh.config import ZenohSettings, make_config
         conf = make_config(ZenohSettings(connect=(args[0],), listen=()))
         with zenoh.open(conf) as session:
             for _ in range(500):

@@ -3,7 +3,7 @@
 Every module of the core packages and their sub-packages (``common.mavlink.geo`` ...) is
 imported in a fresh interpreter, and the test fails if zenoh or pymavlink ended up in
 ``sys.modules``. Transport adapters are recognised by the last part of their name
-(zenoh/mavlink/runtime/cli/vehicle ...).
+(zenoh/mavlink/runtime/cli/vehicle ...) or by living in ``common.transport``.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ def core_modules() -> list[str]:
             parts = f.relative_to(ROOT).with_suffix("").parts
             if parts[-1] == "__init__":
                 parts = parts[:-1]
-            if any(w in parts[-1] for w in ADAPTER_WORDS):
+            if any(w in parts[-1] for w in ADAPTER_WORDS) or "transport" in parts:
                 continue
             mods.append(".".join(parts))
     return mods

@@ -9,8 +9,8 @@ import contextlib
 
 import pytest
 
-from common.bus import ForwardingBus, InMemoryHub, key_matches
-from common.bus_conformance import CHECKS, BusConformance, check_bus, closing_all
+from common.transport.bus import ForwardingBus, InMemoryHub, key_matches
+from common.transport.conformance import CHECKS, BusConformance, check_bus, closing_all
 
 
 @contextlib.contextmanager

@@ -69,8 +69,8 @@ def test_sensor_keys() -> None:
 def test_the_actor_ignores_presence_tokens_that_are_not_sensor_ids() -> None:
     """A token l/s/\u00b3 (str.isdigit, but no int) must not kill the Actor's join wait."""
     from actor.runtime import ActorRuntime
-    from common.bus import InMemoryHub
     from common.mission import mission_from_mapping
+    from common.transport.bus import InMemoryHub
 
     hub = InMemoryHub()
     rt = ActorRuntime(mission_from_mapping({"mission": {"method": "tde", "sensors": 1}}),

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import pytest
 
-from common.bus_conformance import collect, wait_for
-from common.zenoh_bus import ZenohBus, ZenohBusError
-from common.zenoh_config import get, load_file, make_config
-from common.zenoh_endpoints import free_tcp_port
+from common.transport.conformance import collect, wait_for
+from common.transport.zenoh.bus import ZenohBus, ZenohBusError
+from common.transport.zenoh.config import get, load_file, make_config
+from common.transport.zenoh.endpoints import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[2]
 SECURITY = ROOT / "deploy" / "security"
@@ -129,7 +129,7 @@ def test_make_certs_issues_ca_signed_certificates(pki: Path) -> None:
 
 def test_a_key_that_is_not_the_certificates_is_named_before_any_dialling(pki: Path) -> None:
     """The peer would refuse the handshake, and the dialling node retry in silence."""
-    from common.zenoh_config import ZenohConfigError, make_config
+    from common.transport.zenoh.config import ZenohConfigError, make_config
 
     pair = {"transport/link/tls/connect_certificate": str(pki / "sensor-1.crt"),
             "transport/link/tls/connect_private_key": str(pki / "sensor-1.key")}

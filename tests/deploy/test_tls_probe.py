@@ -1,4 +1,4 @@
-"""The TLS probe (common/zenoh_tls_probe.py) against real zenoh tls/ listeners.
+"""The TLS probe (common/transport/zenoh/tls_probe.py) against real zenoh tls/ listeners.
 
 Each mistake zenoh retries in silence is made once, with the shipped security configs
 and a throwaway PKI (tests/deploy/conftest.py), and the probe must name
@@ -17,10 +17,10 @@ from pathlib import Path
 
 import pytest
 
-from common.zenoh_bus import ZenohBus
-from common.zenoh_config import make_config
-from common.zenoh_endpoints import free_tcp_port
-from common.zenoh_tls_probe import diagnose_connect, probe_tls, tls_settings
+from common.transport.zenoh.bus import ZenohBus
+from common.transport.zenoh.config import make_config
+from common.transport.zenoh.endpoints import free_tcp_port
+from common.transport.zenoh.tls_probe import diagnose_connect, probe_tls, tls_settings
 from tests.deploy.test_security import LOOPBACK, ROOT, SECURITY, listener, tls_files
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(120)]

@@ -59,7 +59,7 @@ def actor_proc(procs, tmp_path: Path, args: list[str], port: int, *extra: str,
 
 
 def free_port() -> int:
-    from common.zenoh_endpoints import free_tcp_port
+    from common.transport.zenoh.endpoints import free_tcp_port
 
     return free_tcp_port()
 
@@ -212,8 +212,8 @@ def test_a_frozen_sensor_is_dropped_within_two_seconds_and_taken_back(tmp_path) 
 # ------------------------------------------------------------------ bad payloads
 @pytest.mark.timeout(60)
 def test_forged_malformed_and_truncated_payloads_are_rejected_and_counted(tmp_path) -> None:
-    from common.zenoh_bus import ZenohBus
-    from common.zenoh_config import ZenohSettings, make_config
+    from common.transport.zenoh.bus import ZenohBus
+    from common.transport.zenoh.config import ZenohSettings, make_config
 
     args = mission_file(tmp_path, SMALL.format(deadline=10, T=10))
     m = load_mission(args[1])

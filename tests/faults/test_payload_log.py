@@ -26,7 +26,7 @@ from actor.payload_log import (
 )
 from actor.replay import ReplayError, digest_of, open_payload_log
 from actor.runtime import run_actor
-from common.bus import InMemoryHub
+from common.transport.bus import InMemoryHub
 from tests.runtime.test_launch import in_process, small
 
 

@@ -82,7 +82,7 @@ def cleanup():
 
 
 def start_actor(procs, tmp_path: Path, mission_args: list[str]) -> tuple[Proc, int]:
-    from common.zenoh_endpoints import free_tcp_port
+    from common.transport.zenoh.endpoints import free_tcp_port
 
     for _ in range(4):
         port = free_tcp_port()

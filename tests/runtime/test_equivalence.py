@@ -17,11 +17,11 @@ from pathlib import Path
 import pytest
 
 from actor.runtime import run_actor
-from common.bus import InMemoryHub
 from common.codebook import default_codebook
 from common.codec import HEADER_BYTES, PayloadFormat
 from common.methods import method
 from common.mission import Mission
+from common.transport.bus import InMemoryHub
 from sensor.runtime import SimulatedBody, run_sensor, sensor_logic
 from sim.episode import run_episode
 from sim.world import World

@@ -12,11 +12,11 @@ import time
 
 # re-exported: tests/faults import these from runtime.test_launch
 from actor.runtime import run_actor
-from common.bus import InMemoryHub
 from common.codebook import default_codebook
 from common.codec import PayloadFormat, SensorMessage, encode_message
 from common.methods import method
 from common.mission import LinkConfig, Mission
+from common.transport.bus import InMemoryHub
 from sensor.runtime import SimulatedBody, run_sensor, sensor_logic
 from sim.episode import run_episode
 from sim.world import World
@@ -274,7 +274,7 @@ def test_a_sensor_lost_and_back_within_one_round_is_seen_to_leave_and_join() -> 
     """A kill and a restart can both land while the Actor waits for one round's payloads:
     the token vanishes mid-round and is back at the next round's start. The Actor's
     liveliness view is scripted here (one look without Sensor 2, mid-round 7)."""
-    from common.bus import ForwardingBus
+    from common.transport.bus import ForwardingBus
 
     class Blink(ForwardingBus):
         def __init__(self, inner) -> None:

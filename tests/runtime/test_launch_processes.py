@@ -42,8 +42,8 @@ from tests.runtime.launch_helpers import (
 @pytest.mark.zenoh
 @pytest.mark.timeout(150)
 def test_killed_sensor_is_dropped_restarted_one_rejoins_garbage_is_counted(tmp_path) -> None:
-    from common.zenoh_bus import ZenohBus
-    from common.zenoh_config import ZenohSettings, make_config
+    from common.transport.zenoh.bus import ZenohBus
+    from common.transport.zenoh.config import ZenohSettings, make_config
 
     # paced, so the kill and the restart land while the Sensors still explore (unpaced, all
     # 61 rounds can be over before the garbage below is even flushed)
@@ -228,7 +228,7 @@ def test_actor_and_sensors_as_clients_behind_a_router_equal_run_episode(tmp_path
     the Actor and two Sensors in client mode connected only to it. The mission is the
     in-process episode: same path, cost, steps and bits."""
     from common.mission import load_mission
-    from common.zenoh_endpoints import free_tcp_port
+    from common.transport.zenoh.endpoints import free_tcp_port
 
     args = mission_file(tmp_path, "[mission]\nsensors = 2\nseed = 4\nround_deadline_s = 30\n"
                                   "[params]\nT = 6\n")
@@ -237,7 +237,7 @@ def test_actor_and_sensors_as_clients_behind_a_router_equal_run_episode(tmp_path
     client = ["--mode", "client", "--connect", router_ep]
     with cleanup() as procs:
         router = Proc([str(ROOT / "deploy" / "router.json5"), "--listen", router_ep],
-                      tmp_path / "router.log", module="common.zenoh_bus")
+                      tmp_path / "router.log", module="common.transport.zenoh.bus")
         procs.append(router)
         deadline = time.monotonic() + 30
         while True:  # the router is up once its port accepts connections

@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.bus import InMemoryHub
 from common.errors import TdeError
-from common.link_model import (
+from common.transport.bus import InMemoryHub
+from common.transport.link_model import (
     DropReason,
     LinkBudget,
     LinkBudgetError,

@@ -13,13 +13,13 @@ import time
 
 import pytest
 
-from common.bus import Bus
-from common.bus_conformance import BusConformance, closing_all, collect, wait_for
-from common.link_model import LinkBudget, ThrottledBus, TokenBucketLink
-from common.tcp_relay import TcpRelay
-from common.zenoh_bus import ZenohBus, ZenohBusError, framing_bytes
-from common.zenoh_config import ZenohSettings, make_config
-from common.zenoh_endpoints import free_tcp_port, tcp_endpoint
+from common.transport.bus import Bus
+from common.transport.conformance import BusConformance, closing_all, collect, wait_for
+from common.transport.link_model import LinkBudget, ThrottledBus, TokenBucketLink
+from common.transport.tcp_relay import TcpRelay
+from common.transport.zenoh.bus import ZenohBus, ZenohBusError, framing_bytes
+from common.transport.zenoh.config import ZenohSettings, make_config
+from common.transport.zenoh.endpoints import free_tcp_port, tcp_endpoint
 
 zenoh_sessions = pytest.mark.zenoh
 

@@ -1,4 +1,4 @@
-"""The Zenoh config builder (common/zenoh_config.py): deploy files, layering, link-budget
+"""The Zenoh config builder (common/transport/zenoh/config.py): deploy files, layering, link-budget
 keys, endpoint and certificate checks, typed errors. No session is opened."""
 
 from __future__ import annotations
@@ -9,8 +9,14 @@ from pathlib import Path
 import pytest
 
 from common.errors import TdeError
-from common.zenoh_config import ZenohConfigError, ZenohSettings, get, json5_depth, make_config
-from common.zenoh_endpoints import check_endpoint, free_tcp_port, tcp_endpoint
+from common.transport.zenoh.config import (
+    ZenohConfigError,
+    ZenohSettings,
+    get,
+    json5_depth,
+    make_config,
+)
+from common.transport.zenoh.endpoints import check_endpoint, free_tcp_port, tcp_endpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 

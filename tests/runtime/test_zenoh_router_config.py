@@ -21,11 +21,11 @@ from pathlib import Path
 
 import pytest
 
-from common.bus_conformance import closing_all, collect, wait_for
-from common.tcp_relay import TcpRelay
-from common.zenoh_bus import ZenohBus, ZenohBusError, run_router
-from common.zenoh_config import ZenohSettings, make_config
-from common.zenoh_endpoints import free_tcp_port, tcp_endpoint
+from common.transport.conformance import closing_all, collect, wait_for
+from common.transport.tcp_relay import TcpRelay
+from common.transport.zenoh.bus import ZenohBus, ZenohBusError, run_router
+from common.transport.zenoh.config import ZenohSettings, make_config
+from common.transport.zenoh.endpoints import free_tcp_port, tcp_endpoint
 from tests.runtime.test_zenoh_bus import open_bus
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -69,7 +69,7 @@ def test_clients_meet_through_a_router_run_from_python() -> None:
 @zenoh_sessions
 def test_router_command_serves_until_sigterm() -> None:
     port = free_tcp_port()
-    cmd = [sys.executable, "-m", "common.zenoh_bus", "deploy/router.json5"]
+    cmd = [sys.executable, "-m", "common.transport.zenoh.bus", "deploy/router.json5"]
     router = subprocess.Popen(
         [*cmd, "--listen", tcp_endpoint(port)], cwd=ROOT, stderr=subprocess.PIPE
     )
@@ -87,7 +87,7 @@ def test_router_command_serves_until_sigterm() -> None:
 
 
 def test_router_command_refuses_a_malformed_listen_flag() -> None:
-    out = subprocess.run([sys.executable, "-m", "common.zenoh_bus", "deploy/router.json5",
+    out = subprocess.run([sys.executable, "-m", "common.transport.zenoh.bus", "deploy/router.json5",
                           "--listen", "tcp/127.0.0.1"], cwd=ROOT, capture_output=True, text=True,
                          timeout=60)
     assert out.returncode == 2 and "not tcp/HOST:PORT" in out.stderr
@@ -126,8 +126,8 @@ def test_client_started_before_its_router_waits_for_it() -> None:
 CHILD = textwrap.dedent(
     """
     import sys
-    from common.zenoh_bus import ZenohBus
-    from common.zenoh_config import ZenohSettings, make_config
+    from common.transport.zenoh.bus import ZenohBus
+    from common.transport.zenoh.config import ZenohSettings, make_config
     settings = ZenohSettings(connect=(sys.argv[1],), lease_ms=1000)
     bus = ZenohBus(make_config(settings), name="child")
     plans = bus.subscribe("p")
@@ -216,8 +216,8 @@ def test_a_bus_left_open_is_closed_at_exit_without_hanging() -> None:
     forgetful = textwrap.dedent(
         """
         import sys
-        from common.zenoh_bus import ZenohBus
-        from common.zenoh_config import ZenohSettings, make_config
+        from common.transport.zenoh.bus import ZenohBus
+        from common.transport.zenoh.config import ZenohSettings, make_config
         bus = ZenohBus(make_config(ZenohSettings(connect=(sys.argv[1],))), name="forgetful")
         bus.subscribe("p")
         bus.declare_token("l/s/9")

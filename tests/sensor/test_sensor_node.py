@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.bus import InMemoryHub
 from common.codebook import default_codebook
 from common.codec import PayloadFormat
 from common.grid import GridMap
 from common.messages import PlanMessage
 from common.params import Params
+from common.transport.bus import InMemoryHub
 from sensor.node import SensorLogic, SensorNode
 from sim.world import SimulatedSensorBody, World
 

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from common.action_selector import SensorAction
-from common.bus import InMemoryHub
 from common.codebook import default_codebook
 from common.codec import PayloadFormat
 from common.grid import GridMap
@@ -17,6 +16,7 @@ from common.messages import PlanMessage
 from common.methods import method
 from common.mission import Mission
 from common.params import Params
+from common.transport.bus import InMemoryHub
 from sensor.node import SensorLogic, SensorNode
 from sensor.runtime import VehicleBody
 from sim.episode import run_episode

@@ -14,9 +14,9 @@ import os
 
 import pytest
 
-from common.link_model import LinkBudget, TokenBucketLink
 from common.methods import method
 from common.mission import Mission
+from common.transport.link_model import LinkBudget, TokenBucketLink
 from sim.episode import run_episode
 from sim.experiments import episode_starts
 from sim.link_budget import LinkSetup, _on_time, run_link_budget, run_link_episode

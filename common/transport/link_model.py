@@ -3,7 +3,7 @@
 Pure and deterministic (:class:`TokenBucketLink`, the arithmetic in its docstring): time is
 whatever the injected ``clock`` (or the ``now`` argument) says, in seconds; sizes are
 payload bits (8 x the bytes the node logic publishes; Zenoh's framing is counted apart,
-:func:`common.zenoh_bus.framing_bytes`). Nothing here sleeps except the real-time
+:func:`common.transport.zenoh.bus.framing_bytes`). Nothing here sleeps except the real-time
 :class:`ThreadScheduler` that the distributed runtime uses.
 """
 
@@ -17,9 +17,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import Enum
 
-from common.bus import Bus, ForwardingBus, key_matches
-from common.link_schedulers import ThreadScheduler, VirtualScheduler
 from common.params import ConfigError
+from common.transport.bus import Bus, ForwardingBus, key_matches
+from common.transport.link_schedulers import ThreadScheduler, VirtualScheduler
 
 Clock = Callable[[], float]
 

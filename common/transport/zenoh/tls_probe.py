@@ -16,8 +16,8 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from common.zenoh_config import endpoints_of, get
-from common.zenoh_endpoints import ip_endpoint_parts
+from common.transport.zenoh.config import endpoints_of, get
+from common.transport.zenoh.endpoints import ip_endpoint_parts
 
 #: How long a probe waits for the peer to answer, seconds (connect, handshake, alert).
 PROBE_TIMEOUT_S = 3.0

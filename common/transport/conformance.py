@@ -1,4 +1,4 @@
-"""The conformance suite every :class:`~common.bus.Bus` implementation must pass.
+"""The conformance suite every :class:`~common.transport.bus.Bus` implementation must pass.
 
 Subclass :class:`BusConformance` in a pytest file (an example is in its docstring), or call
 :func:`check_bus` without pytest. Delivery may be asynchronous: every check waits (bounded)
@@ -12,7 +12,7 @@ import contextlib
 import time
 from collections.abc import Callable, Iterator
 
-from common.bus import Bus, Inbox, Message
+from common.transport.bus import Bus, Inbox, Message
 
 WAIT_S = 5.0
 
@@ -46,7 +46,7 @@ class BusConformance:
 
         # test_my_bus.py
         import contextlib
-        from common.bus_conformance import BusConformance, closing_all
+        from common.transport.conformance import BusConformance, closing_all
         from mypkg.bus import MyNetwork
 
         class TestMyBus(BusConformance):

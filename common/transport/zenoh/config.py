@@ -18,7 +18,12 @@ from typing import Any
 
 import zenoh
 
-from common.zenoh_endpoints import ZenohConfigError, check_endpoint, check_node_id, unique_id
+from common.transport.zenoh.endpoints import (
+    ZenohConfigError,
+    check_endpoint,
+    check_node_id,
+    unique_id,
+)
 
 MODES = ("peer", "client", "router")
 SN_RESOLUTIONS = ("8bit", "16bit", "32bit", "64bit")

@@ -3,8 +3,8 @@
 The Actor's and Sensors' node logic only ever publishes raw ``bytes`` under a
 short key and reads from bounded :class:`Inbox` queues; membership is a set
 of live presence tokens. The in-process simulator uses :class:`InMemoryHub`;
-the distributed runtime uses the Zenoh implementation (``common/zenoh_bus.py``)
-behind the same interface. ``tests/bus_conformance.py`` holds the one suite
+the distributed runtime uses the Zenoh implementation (``common/transport/zenoh/bus.py``)
+behind the same interface. ``common/transport/conformance.py`` holds the one suite
 both must pass.
 
 Key expressions follow Zenoh's rules for the subset we use: keys are

@@ -1,4 +1,4 @@
-"""The Zenoh implementation of :class:`common.bus.Bus` (eclipse-zenoh 1.10).
+"""The Zenoh implementation of :class:`common.transport.bus.Bus` (eclipse-zenoh 1.10).
 
 ``publish`` never stalls by default (congestion control DROP: under back-pressure zenoh
 drops silently); ``flush`` is a real round trip to every reachable bus; ``close`` is
@@ -18,8 +18,8 @@ from typing import Any
 
 import zenoh
 
-from common.bus import Bus, Inbox, Message, key_matches
 from common.errors import TdeError
+from common.transport.bus import Bus, Inbox, Message, key_matches
 
 FLUSH_PREFIX = "_f"
 SN_BYTES = {"8bit": 1, "16bit": 2, "32bit": 4, "64bit": 8}
@@ -62,7 +62,7 @@ def _zerr(err: BaseException) -> str:
 class ZenohBus(Bus):
     """One node on a Zenoh network (peer mode unless the config says otherwise).
 
-    ``config`` comes from :func:`common.zenoh_config.make_config`; ``express`` and a
+    ``config`` comes from :func:`common.transport.zenoh.config.make_config`; ``express`` and a
     non-default ``priority`` are options that cost bytes (:func:`framing_bytes`). Counters:
     ``sent_messages``/``sent_payload_bytes``/``sent_framing_bytes`` per key
     (framing is the :func:`framing_bytes` bound), ``received`` messages per
@@ -336,7 +336,7 @@ def run_router(config: zenoh.Config, stop: threading.Event) -> None:
     """Run a Zenoh session (normally ``mode: "router"``) until ``stop`` is set.
 
     Router mode works from Python, so no ``zenohd`` binary is needed:
-    ``python -m common.zenoh_bus deploy/router.json5 [--listen tcp/0.0.0.0:7448]``.
+    ``python -m common.transport.zenoh.bus deploy/router.json5 [--listen tcp/0.0.0.0:7448]``.
     """
     try:
         session = zenoh.open(config)
@@ -359,7 +359,7 @@ def _main(argv: list[str] | None = None) -> int:
     import signal
     import sys
 
-    from common.zenoh_config import ZenohSettings, make_config
+    from common.transport.zenoh.config import ZenohSettings, make_config
 
     parser = argparse.ArgumentParser(description="Run a Zenoh router from a json5 file")
     parser.add_argument("config", help="json5 file, e.g. deploy/router.json5")
