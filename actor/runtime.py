@@ -39,8 +39,8 @@ from common.messages import (
 from common.methods import method
 from common.mission import Mission
 from common.transport.bus import Bus, Message
+from common.world import World
 from sim.episode import RoundRecord
-from sim.world import World
 
 log = logging.getLogger("tde.actor")
 

@@ -21,8 +21,9 @@ from common.decoding import ActiveSet, active_set_newton, clarabel_calls, kkt_re
 from common.maps import default_map
 from common.methods import method
 from common.params import Params
+from common.world import episode_starts
 from sim.episode import run_episode
-from sim.experiments import SCENARIOS, episode_starts
+from sim.experiments import SCENARIOS
 
 #: largest KKT residual of a polished point counted as the optimum
 POLISH_TOL = 1e-11

@@ -24,8 +24,9 @@ from common.grid import Cell, GridMap
 from common.maps import default_map
 from common.methods import method
 from common.params import Params
+from common.world import episode_starts
 from sim.episode import run_episode
-from sim.experiments import SCENARIOS, Variant, episode_starts
+from sim.experiments import SCENARIOS, Variant
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

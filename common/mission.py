@@ -122,7 +122,7 @@ class Mission:
 
     def sensor_starts(self) -> dict[int, Cell]:
         """Each Sensor's start: its [[sensor]] start, else the one `tde sim --seed` draws."""
-        from sim.experiments import episode_starts
+        from common.world import episode_starts
 
         ids = self.sensor_ids
         if not ids:

@@ -165,8 +165,8 @@ def tls_diagnosis(config: Any) -> Iterator[str]:
 
 
 def run_sensor_cmd(args: argparse.Namespace) -> int:
+    from common.world import World
     from sensor.runtime import SimulatedBody, fly_vehicle, land_vehicle, run_sensor, sensor_logic
-    from sim.world import World
 
     setup_logging(args, f"sensor{args.id}")
     mission = load_cli_mission(args)

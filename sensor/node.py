@@ -135,14 +135,10 @@ class SensorLogic:
         return apply_sensor_move(position, action, self.map_shape, self.view, speed)
 
 
-class BodyError(TdeError, ValueError):
-    """The body cannot sense or move as asked (e.g. its view does not fit where it is)."""
-
-
 class SensorBody(Protocol):
     """The Sensor's body: where it really is, what it sees, how it moves.
 
-    Failures are :class:`BodyError` (a TdeError): the node counts them and goes on.
+    Failures are :class:`~common.world.BodyError` (a TdeError): the node counts them and goes on.
     """
 
     def position(self) -> Cell: ...

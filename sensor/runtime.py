@@ -3,7 +3,7 @@
 :func:`run_sensor` is transport-free (any :class:`~common.transport.bus.Bus`: Zenoh in
 ``tde sensor``, the in-memory hub in tests) and builds the node logic exactly as
 :func:`sim.episode.sensor_fleet` does, so a lossless distributed run gives the in-process
-result bit for bit. Bodies: :class:`sim.world.SimulatedSensorBody` (direct kinematics) or
+result bit for bit. Bodies: :class:`common.world.SimulatedSensorBody` (direct kinematics) or
 :class:`VehicleBody`, a MAVLink copter through :class:`~sensor.vehicle_link.VehicleLink`
 (lockstep: deterministic).
 """
@@ -34,8 +34,8 @@ from common.methods import SensorPolicy, method, square_route
 from common.mission import Mission
 from common.transport.bus import Bus, ForwardingBus
 from common.transport.link_model import ThrottledBus, TokenBucketLink
-from sensor.node import BodyError, SensorLogic, SensorNode
-from sim.world import SimulatedSensorBody, World
+from common.world import BodyError, SimulatedSensorBody, World
+from sensor.node import SensorLogic, SensorNode
 
 log = logging.getLogger("tde.sensor")
 

@@ -108,8 +108,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_sim(args: argparse.Namespace) -> int:
     from common.methods import method
+    from common.world import episode_starts
     from sim.episode import run_episode
-    from sim.experiments import episode_starts
 
     grid, params = resolve_mission(args)
     if args.ell is not None:

@@ -28,8 +28,8 @@ from common.messages import PLAN_KEY, PlanMessage
 from common.methods import Method, SensorPolicy, square_route
 from common.params import Params
 from common.transport.bus import InMemoryHub
+from common.world import SimulatedSensorBody, World
 from sensor.node import SensorLogic, SensorNode
-from sim.world import SimulatedSensorBody, World
 
 
 @dataclass

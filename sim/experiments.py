@@ -5,7 +5,7 @@ Scenario 1: 3 Sensors; Greedy and task-driven exploration with l = 1, 2, 10. Sce
 variance), predefined-path AS and FI (each the mean of both square directions). ``realmap``
 (a user's map): Scenario 1's methods and the single Sensor, see :data:`SCENARIOS`. Episode
 ``i``'s Sensor starts come from ``numpy.random.default_rng([seed, i])``
-(:func:`episode_starts`), so no result depends on the workers (spawned, never forked).
+(:func:`common.world.episode_starts`), so no result depends on the workers (spawned, never forked).
 """
 
 from __future__ import annotations
@@ -20,9 +20,10 @@ import numpy as np
 
 from actor.planner import plan_path
 from common.errors import UserError
-from common.grid import Cell, GridMap
-from common.methods import draw_sensor_starts, method
+from common.grid import GridMap
+from common.methods import method
 from common.params import Params
+from common.world import episode_starts
 from sim.episode import run_episode
 from sim.metrics import bit_ratios, bits_reference, cost_ratios, mean_ci95
 
@@ -68,15 +69,6 @@ SCENARIOS = {
         Variant("Task-Driven Exploration (1 Sensor)", "tde-single", 1, n_sensors=1),
     )),
 }
-
-
-def episode_starts(seed: int, i: int, n: int, grid: GridMap, params: Params) -> list[Cell]:
-    """Sensor starts of episode ``i`` (independent of workers and order), within
-    ``params.sensor_start_radius`` of the Actor's start: every method sees the same starts,
-    whatever the number of workers or the order in which episodes finish."""
-    rng = np.random.default_rng([seed, i])
-    return draw_sensor_starts(rng, n, grid.shape, params.sensor_view, params.start,
-                              radius=params.sensor_start_radius)
 
 
 _WORKER: dict = {}

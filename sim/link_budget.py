@@ -136,8 +136,8 @@ def run_link_budget(grid: GridMap, params: Params, rates_kbps: Sequence[float], 
     """Every rate (and the unlimited reference) on ``sims`` episodes; (rows, summary)."""
     from dataclasses import replace
 
+    from common.world import episode_starts
     from sim.episode import run_episode
-    from sim.experiments import episode_starts
 
     params = params.replace(ell=ell)
     c_max = run_episode(grid, params, method("uninformed")).cost

@@ -29,7 +29,7 @@ from common.codec import PayloadFormat
 from common.constraints import Abstraction
 from common.grid import GridMap
 from common.params import Params
-from sim.world import World
+from common.world import World
 
 H, W = 10, 13
 START, GOAL = (1, 0), (1, 12)

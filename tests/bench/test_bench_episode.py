@@ -5,7 +5,8 @@ from __future__ import annotations
 from bench.episode import PARTS, profile_shares
 from common.maps import default_map
 from common.params import Params
-from sim.experiments import SCENARIOS, Variant, episode_starts
+from common.world import episode_starts
+from sim.experiments import SCENARIOS, Variant
 
 
 def test_profile_shares_are_disjoint_parts_of_the_episode_with_clarabel_inside_the_decodes():

@@ -22,9 +22,9 @@ from common.codec import HEADER_BYTES, PayloadFormat
 from common.methods import method
 from common.mission import Mission
 from common.transport.bus import InMemoryHub
+from common.world import World
 from sensor.runtime import SimulatedBody, run_sensor, sensor_logic
 from sim.episode import run_episode
-from sim.world import World
 
 ROOT = Path(__file__).resolve().parents[2]
 SAME = ("actor_path", "cost", "steps", "bits_total", "bits_per_sensor", "uplink_bytes",

@@ -17,9 +17,9 @@ from common.codec import PayloadFormat, SensorMessage, encode_message
 from common.methods import method
 from common.mission import LinkConfig, Mission
 from common.transport.bus import InMemoryHub
+from common.world import World
 from sensor.runtime import SimulatedBody, run_sensor, sensor_logic
 from sim.episode import run_episode
-from sim.world import World
 
 
 # ------------------------------------------------------------------ in-process

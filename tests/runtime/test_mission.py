@@ -10,7 +10,7 @@ import pytest
 from common.grid import MapError
 from common.mission import LinkConfig, Mission, MissionError, load_mission
 from common.params import Params, load_params
-from sim.experiments import episode_starts
+from common.world import episode_starts
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -10,8 +10,8 @@ from common.grid import GridMap
 from common.messages import PlanMessage
 from common.params import Params
 from common.transport.bus import InMemoryHub
+from common.world import SimulatedSensorBody, World
 from sensor.node import SensorLogic, SensorNode
-from sim.world import SimulatedSensorBody, World
 
 
 def test_repeated_plan_gets_the_same_payload_and_stale_ones_nothing() -> None:
@@ -79,7 +79,7 @@ def test_a_predefined_route_sensor_rejoins_its_route_after_skipped_rounds() -> N
 
 class _StuckBody(SimulatedSensorBody):
     def move_to(self, target) -> None:
-        from sensor.node import BodyError
+        from common.world import BodyError
 
         raise BodyError(f"motor failure on the way to {target}")
 

@@ -17,10 +17,10 @@ from common.methods import method
 from common.mission import Mission
 from common.params import Params
 from common.transport.bus import InMemoryHub
+from common.world import SimulatedSensorBody, World
 from sensor.node import SensorLogic, SensorNode
 from sensor.runtime import VehicleBody
 from sim.episode import run_episode
-from sim.world import SimulatedSensorBody, World
 from tests.runtime.test_equivalence import run_in_process
 
 

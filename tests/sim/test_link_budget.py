@@ -17,8 +17,8 @@ import pytest
 from common.methods import method
 from common.mission import Mission
 from common.transport.link_model import LinkBudget, TokenBucketLink
+from common.world import episode_starts
 from sim.episode import run_episode
-from sim.experiments import episode_starts
 from sim.link_budget import LinkSetup, _on_time, run_link_budget, run_link_episode
 
 SMALL = ["--map-size", "32", "--start", "3,14", "--goal", "22,25", "--set", "T=6"]

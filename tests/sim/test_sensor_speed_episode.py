@@ -11,10 +11,8 @@ from common.grid import GridMap, window_fits
 from common.messages import PLAN_KEY
 from common.methods import SENSOR_START_RADIUS, draw_sensor_starts, method, square_route
 from common.params import Params
-from sensor.node import BodyError
+from common.world import BodyError, SimulatedSensorBody, World, episode_starts
 from sim.episode import episode_setup, run_episode
-from sim.experiments import episode_starts
-from sim.world import SimulatedSensorBody, World
 
 PARAMS = Params(start=(2, 4), goal=(17, 4), T=10)
 

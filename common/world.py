@@ -1,5 +1,9 @@
 """The simulated world: the ground-truth map gives each robot its local view.
 
+Shared by the in-process simulator (:mod:`sim.episode`) and the distributed runtime, whose
+Actor simulates its own view and whose Sensors may fly a simulated body on the mission
+map; :func:`episode_starts` draws where the Sensors of episode ``i`` start.
+
 The Actor sees the 5 x 5 window around it exactly (clipped at the map edge);
 a Sensor sees its 7 x 7 window (Sensors stay where that window fits on the
 map). The Actor moves one cell per time step, a Sensor at most ``sensor_speed``
@@ -12,8 +16,23 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.errors import TdeError
 from common.grid import Cell, GridMap, window_fits, window_indices
-from sensor.node import BodyError
+from common.methods import draw_sensor_starts
+from common.params import Params
+
+
+class BodyError(TdeError, ValueError):
+    """The body cannot sense or move as asked (e.g. its view does not fit where it is)."""
+
+
+def episode_starts(seed: int, i: int, n: int, grid: GridMap, params: Params) -> list[Cell]:
+    """Sensor starts of episode ``i`` (independent of workers and order), within
+    ``params.sensor_start_radius`` of the Actor's start: every method sees the same starts,
+    whatever the number of workers or the order in which episodes finish."""
+    rng = np.random.default_rng([seed, i])
+    return draw_sensor_starts(rng, n, grid.shape, params.sensor_view, params.start,
+                              radius=params.sensor_start_radius)
 
 
 class World:
