@@ -78,12 +78,12 @@ class Params:
     # The encoder skips candidates its lower bound proves cannot win (sensor.encoder,
     # "Pruning"); the choice is the exhaustive search's. False decodes every candidate.
     encoder_prune: bool = True
-    # Deviation, on by default: what the planner prices (actor.plan_values). "floor" prices
-    # a cell whose Eq. (x_bounds) interval straddles eps at least at the prior 0.5 (data
-    # that decide nothing may warn but not lure); "decode" is the paper's xhat alone (with
-    # avoid_observed_obstacles, the planner of the committed Tables 1-2) (docs/design.md,
-    # "Planning under compression uncertainty").
-    plan_on: str = "floor"
+    # Deviation, on by default: what the planner prices (actor.plan_values). "warn" prices
+    # every cell Sensor data cover (and the Actor has not seen) at least at the prior 0.5:
+    # the data may warn of walls but never make ground look cheaper than unknown ground;
+    # "decode" is the paper's xhat alone (with avoid_observed_obstacles, the planner of
+    # the committed Tables 1-2) (docs/design.md, "Planning under compression uncertainty").
+    plan_on: str = "warn"
 
     def __post_init__(self) -> None:
         _check(self)
