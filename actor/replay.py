@@ -24,8 +24,8 @@ from actor.payload_log import (
     logged_rounds,
     mission_digest,
 )
+from actor.result import RoundRecord
 from common.transport.bus import Message
-from sim.episode import RoundRecord
 
 if TYPE_CHECKING:
     from actor.runtime import ActorRuntime, RoundTiming

@@ -15,8 +15,10 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from actor.baseline import uninformed_cost
 from actor.node import ActorLogic, Verdict
 from actor.payload_log import LoggedRound, PayloadLog
+from actor.result import RoundRecord
 from actor.runtime_report import (
     ActorRun,
     RoundTiming,
@@ -40,7 +42,6 @@ from common.methods import method
 from common.mission import Mission
 from common.transport.bus import Bus, Message
 from common.world import World
-from sim.episode import RoundRecord
 
 log = logging.getLogger("tde.actor")
 
@@ -341,20 +342,18 @@ def run_actor(mission: Mission, bus: Bus, *, stop: threading.Event | None = None
     for every Sensor's token to go.
 
     The summary has every key of ``tde sim --json`` (``uninformed_cost`` from an
-    in-process Uninformed run on the same map when ``baseline``) plus
+    in-process Uninformed run on the same map when ``baseline``, :mod:`actor.baseline`) plus
     ``verdicts``, ``wire``, ``links`` and ``runtime``. With ``payload_log`` every
     accepted payload and round is logged (actor/payload_log.py); ``recovered`` (the
     rounds of an existing log) are replayed first (actor/replay.py).
     """
-    from sim.episode import run_episode
-
     rt = ActorRuntime(mission, bus, stop=stop, progress=progress, framing=framing,
                       payload_log=payload_log, recovered=recovered)
     bus.declare_token(ACTOR_PRESENCE_KEY)
     steps, rounds, span = rt.run()
     res = episode_result(rt, steps, rounds, record)
     p = mission.params
-    base_cost = run_episode(rt.grid, p, method("uninformed")).cost if baseline else None
+    base_cost = uninformed_cost(rt.grid, p) if baseline else None
     summary = {
         **res.summary(), "uninformed_cost": base_cost,
         "cost_ratio": res.cost / base_cost if base_cost else None, "seed": mission.seed,

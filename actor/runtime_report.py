@@ -4,7 +4,7 @@
 (everything that came in on ``s/*``) and :class:`ActorRun` are the records the round
 loop of :mod:`actor.runtime` fills in; :func:`episode_result` and
 :func:`runtime_extras` turn a finished :class:`~actor.runtime.ActorRuntime` into the
-:class:`~sim.episode.EpisodeResult` of ``tde sim`` and the runtime's additions to its
+:class:`~actor.result.EpisodeResult` of ``tde sim`` and the runtime's additions to its
 summary (``verdicts``, ``wire``, ``links``, ``runtime``). Bytes and bits as counted on
 the bus; ``framing`` adds the Zenoh-level bytes. Times in seconds unless named ``_ms``.
 """
@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 from actor.node import Verdict
 from actor.planner import path_cost
-from sim.episode import EpisodeResult, RoundRecord
+from actor.result import EpisodeResult, RoundRecord
 
 if TYPE_CHECKING:
     from actor.runtime import ActorRuntime
