@@ -23,7 +23,7 @@ class Clock(Protocol):
 
 class WallClock:
     """Real time sped up: ``now() = factor * (wall seconds since creation)``; ``factor`` is
-    simulated seconds per wall second, in (0, :data:`~sim.vehicle.config.MAX_SPEEDUP`]."""
+    simulated seconds per wall second, in (0, :data:`~common.vehicle_limits.MAX_SPEEDUP`]."""
 
     def __init__(self, factor: float = 1.0) -> None:
         self.factor = check_speedup(factor)

@@ -18,8 +18,8 @@ from typing import TYPE_CHECKING, Any
 
 from common.mavlink import ml
 from common.mavlink.protocol import MAV_CMD_TDE_STEP, MAX_LOCKSTEP_MS
+from common.vehicle_limits import MAX_STEP_S
 from sim.vehicle import kinematics as kin
-from sim.vehicle.config import MAX_STEP_S
 from sim.vehicle.missions import MissionProtocol
 from sim.vehicle.telemetry import AUTOPILOT_VERSION, HOME_POSITION, vehicle_params
 

@@ -1,7 +1,9 @@
 """What a simulated vehicle is configured with, validated: :class:`VehicleConfig` and the
 bounds of its settings (physics step, rates, altitude fence, lockstep step, speed-up). Every
 bad value raises :class:`VehicleError` naming the field; the endpoint syntax and the signing
-key are checked in :mod:`common.mavlink.endpoints`, shared with the Sensor's client.
+key are checked in :mod:`common.mavlink.endpoints`, shared with the Sensor's client. The
+bounds themselves are :mod:`common.vehicle_limits` (the mission file is checked against
+them too).
 
 Pure (no pymavlink, no I/O); :mod:`sim.vehicle.mavlink_vehicle`, which opens the
 endpoints and serves them, re-exports the configuration and the endpoint checks.
@@ -14,22 +16,16 @@ from dataclasses import dataclass, field
 
 from common.mavlink.endpoints import VehicleError
 from common.mavlink.geo import GeoFrame
+from common.vehicle_limits import (
+    DEFAULT_MAX_ALT_M,
+    DEFAULT_PHYSICS_DT_S,
+    MAX_ALT_M,
+    MAX_PHYSICS_DT_S,
+    MAX_SPEEDUP,
+    MIN_PHYSICS_DT_S,
+    MIN_RATE_HZ,
+)
 from sim.vehicle import kinematics as kin
-
-#: Physics step bounds, simulated seconds. Below 1 ms a point mass gains nothing (ArduPilot
-#: Copter's main loop runs at 400 Hz) and a real-time vehicle only falls behind.
-MIN_PHYSICS_DT_S = 1e-3
-MAX_PHYSICS_DT_S = 1.0
-#: Slowest message rate, Hz of simulated time (one message every ~17 simulated minutes).
-MIN_RATE_HZ = 1e-3
-#: Highest altitude fence above home, metres (with the home altitude bound of
-#: :mod:`common.mavlink.geo`, altitudes stay far inside MAVLink's int32 millimetres).
-MAX_ALT_M = 10_000.0
-#: Largest single lockstep advance (TDE_STEP param1), simulated seconds.
-MAX_STEP_S = 3600.0
-#: Largest speed-up of a real-time vehicle (simulated seconds per wall second). Beyond it
-#: the vehicle only lags (see ``Vehicle.service``); lockstep runs as fast as it can anyway.
-MAX_SPEEDUP = 10_000.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -46,12 +42,12 @@ class VehicleConfig:
     compid: int = 1
     geo: GeoFrame = field(default_factory=GeoFrame)
     limits: kin.KinematicLimits = field(default_factory=kin.KinematicLimits)
-    physics_dt_s: float = 0.02
+    physics_dt_s: float = DEFAULT_PHYSICS_DT_S
     telemetry_hz: float = 5.0
     heartbeat_hz: float = 1.0
     failsafe_timeout_s: float | None = 3.0
     lockstep: bool = False
-    max_alt_m: float = 120.0
+    max_alt_m: float = DEFAULT_MAX_ALT_M
     signing_key: bytes | None = None
 
     def __post_init__(self) -> None:

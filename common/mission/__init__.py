@@ -18,20 +18,20 @@ from typing import TYPE_CHECKING, Any
 
 from common.grid import Cell, GridMap, window_fits
 from common.methods import METHOD_NAMES, SINGLE_SENSOR_METHODS, method
-from common.mission_fields import MissionError, _only, _Reader, _table, _toml_value
-from common.mission_tables import (
+from common.mission.fields import FieldReader, MissionError, check_keys, table_of
+from common.mission.tables import (
     MAX_SENSORS,
     LinkConfig,
     NetworkConfig,
     SensorEntry,
     VehiclesConfig,
-    _link,
-    _network,
-    _sensor_entries,
-    _vehicles,
+    link_table,
+    network_table,
+    sensor_entries_of,
+    vehicles_table,
 )
 from common.params import ConfigError, Params
-from common.tomlfile import read_toml
+from common.tomlfile import read_toml, toml_value
 
 if TYPE_CHECKING:
     from common.mavlink.geo import GeoFrame
@@ -198,7 +198,7 @@ class Mission:
             key, sep, value = item.partition("=")
             if not sep:
                 raise MissionError(f"--set expects KEY=VALUE, got {item!r}")
-            overrides[key.strip()] = _toml_value(value.strip())
+            overrides[key.strip()] = toml_value(value.strip())
         if ell is not None:
             overrides["ell"] = ell
         if overrides:
@@ -233,10 +233,10 @@ def mission_from_mapping(
     data: Mapping[str, Any], *, source: str = "<mapping>", base_dir: Path | None = None
 ) -> Mission:
     """Build a :class:`Mission` from parsed TOML, naming ``source`` and the field in errors."""
-    _only(data, _TOP_KEYS, source, "top level")
-    m = _table(data, "mission", source)
-    _only(m, _MISSION_KEYS, source, "[mission]")
-    r = _Reader(source, "[mission]", m)
+    check_keys(data, _TOP_KEYS, source, "top level")
+    m = table_of(data, "mission", source)
+    check_keys(m, _MISSION_KEYS, source, "[mission]")
+    r = FieldReader(source, "[mission]", m)
     kw: dict[str, Any] = {
         "source": source,
         "base_dir": base_dir or Path.cwd(),
@@ -259,11 +259,11 @@ def mission_from_mapping(
         kw["params"] = Params.from_mapping(params, source=f"{source} [params]")
     except ConfigError as e:
         raise MissionError(str(e)) from None
-    kw["network"] = _network(_table(data, "network", source), source)
-    default_link = _table(data, "link", source)
-    kw["link"] = _link(default_link, source, "[link]")
-    kw["vehicles"] = _vehicles(_table(data, "vehicles", source), source)
-    kw["sensor_entries"] = _sensor_entries(data.get("sensor", []), source, default_link)
+    kw["network"] = network_table(table_of(data, "network", source), source)
+    default_link = table_of(data, "link", source)
+    kw["link"] = link_table(default_link, source, "[link]")
+    kw["vehicles"] = vehicles_table(table_of(data, "vehicles", source), source)
+    kw["sensor_entries"] = sensor_entries_of(data.get("sensor", []), source, default_link)
     try:
         return Mission(**kw)
     except MissionError:

@@ -10,21 +10,22 @@ from typing import Any
 from common.errors import is_int
 from common.grid import Cell
 from common.params import ConfigError
-from common.tomlfile import toml_value
 
 
 class MissionError(ConfigError):
     """The mission file (or an override) is invalid; the message names the file and field."""
 
 
-def _table(data: Mapping[str, Any], name: str, source: str) -> Mapping[str, Any]:
+def table_of(data: Mapping[str, Any], name: str, source: str) -> Mapping[str, Any]:
+    """The ``[name]`` table of ``data`` (empty if absent; MissionError if not a table)."""
     t = data.get(name, {})
     if not isinstance(t, dict):
         raise MissionError(f"{source}: [{name}] must be a table")
     return t
 
 
-def _only(t: Mapping[str, Any], known: set[str], source: str, where: str) -> None:
+def check_keys(t: Mapping[str, Any], known: set[str], source: str, where: str) -> None:
+    """MissionError naming the first field of ``t`` that is not in ``known``."""
     unknown = sorted(set(t) - known)
     if unknown:
         raise MissionError(
@@ -33,14 +34,15 @@ def _only(t: Mapping[str, Any], known: set[str], source: str, where: str) -> Non
 
 
 @dataclass(frozen=True)
-class _Reader:
+class FieldReader:
     """Typed reads of one table; every error names the file, the table and the field."""
 
     source: str
     where: str
     t: Mapping[str, Any]
 
-    def _fail(self, key: str, what: str) -> MissionError:
+    def fail(self, key: str, what: str) -> MissionError:
+        """The MissionError for field ``key``: it ``what`` (e.g. "must be true or false")."""
         return MissionError(
             f"{self.source}: {self.where} field {key!r} {what}, got {self.t[key]!r}"
         )
@@ -53,7 +55,7 @@ class _Reader:
         v = self.t[key]
         if not is_int(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
             rng = f" in {lo}..{hi}" if hi is not None else (f" >= {lo}" if lo is not None else "")
-            raise self._fail(key, f"must be an integer{rng}")
+            raise self.fail(key, f"must be an integer{rng}")
         return int(v)
 
     def number(self, key: str, default: float | None, *, positive: bool) -> float | None:
@@ -62,7 +64,7 @@ class _Reader:
         v = self.t[key]
         ok = (is_int(v) or isinstance(v, float)) and math.isfinite(v)
         if not ok or (positive and v <= 0) or (not positive and v < 0):
-            raise self._fail(
+            raise self.fail(
                 key, "must be a " + ("positive" if positive else "non-negative") + " number"
             )
         return float(v)
@@ -71,20 +73,20 @@ class _Reader:
         if key not in self.t:
             return default
         if not isinstance(self.t[key], bool):
-            raise self._fail(key, "must be true or false")
+            raise self.fail(key, "must be true or false")
         return bool(self.t[key])
 
     def string(self, key: str, default: str) -> str:
         if key not in self.t:
             return default
         if not isinstance(self.t[key], str) or not self.t[key]:
-            raise self._fail(key, "must be a non-empty string")
+            raise self.fail(key, "must be a non-empty string")
         return str(self.t[key])
 
     def choice(self, key: str, options: tuple[str, ...], default: str) -> str:
         v = self.string(key, default)
         if v not in options:
-            raise self._fail(key, f"must be one of {', '.join(options)}")
+            raise self.fail(key, f"must be one of {', '.join(options)}")
         return v
 
     def size(self, key: str) -> tuple[int, int] | None:
@@ -97,7 +99,7 @@ class _Reader:
             or len(dims) not in (1, 2)
             or not all(is_int(d) and d >= 1 for d in dims)
         ):
-            raise self._fail(key, "must be a positive integer H or [H, W]")
+            raise self.fail(key, "must be a positive integer H or [H, W]")
         return (int(dims[0]), int(dims[-1]))
 
     def cell(self, key: str) -> Cell | None:
@@ -105,7 +107,7 @@ class _Reader:
             return None
         v = self.t[key]
         if not isinstance(v, list) or len(v) != 2 or not all(is_int(x) and x >= 0 for x in v):
-            raise self._fail(key, "must be [row, col], two non-negative integers")
+            raise self.fail(key, "must be [row, col], two non-negative integers")
         return (int(v[0]), int(v[1]))
 
     def endpoints(self, key: str, default: tuple[str, ...]) -> tuple[str, ...]:
@@ -113,9 +115,6 @@ class _Reader:
             return default
         v = self.t[key]
         if not isinstance(v, list) or not all(isinstance(e, str) and "/" in e for e in v):
-            raise self._fail(key, 'must be a list of zenoh endpoints like "tcp/HOST:PORT"')
+            raise self.fail(key, 'must be a list of zenoh endpoints like "tcp/HOST:PORT"')
         return tuple(v)
 
-
-def _toml_value(text: str) -> Any:
-    return toml_value(text)

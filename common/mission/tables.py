@@ -1,7 +1,7 @@
 """The mission file's tables other than [mission] and [params]: ``[link]`` and each
 Sensor's ``link`` (:class:`LinkConfig`), ``[[sensor]]`` (:class:`SensorEntry`),
 ``[network]`` (:class:`NetworkConfig`) and ``[vehicles]`` (:class:`VehiclesConfig`),
-with their readers. Every fault raises :class:`common.mission_fields.MissionError` naming
+with their readers. Every fault raises :class:`common.mission.fields.MissionError` naming
 the file, the table and the field; :mod:`common.mission` assembles the mission.
 """
 
@@ -12,8 +12,9 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from common.grid import Cell
-from common.mission_fields import MissionError, _only, _Reader
+from common.mission.fields import FieldReader, MissionError, check_keys
 from common.transport.link_model import LinkBudget, LinkBudgetError
+from common.vehicle_limits import DEFAULT_MAX_ALT_M, DEFAULT_PHYSICS_DT_S, MAX_SPEEDUP, MAX_STEP_S
 
 MAX_SENSORS = 255  # the codec's header carries the Sensor id in one byte
 
@@ -76,9 +77,9 @@ class VehiclesConfig:
 
 
 
-def _network(t: Mapping[str, Any], source: str) -> NetworkConfig:
-    _only(t, {"actor_listen", "sensor_connect", "lease_ms"}, source, "[network]")
-    r = _Reader(source, "[network]", t)
+def network_table(t: Mapping[str, Any], source: str) -> NetworkConfig:
+    check_keys(t, {"actor_listen", "sensor_connect", "lease_ms"}, source, "[network]")
+    r = FieldReader(source, "[network]", t)
     d = NetworkConfig()
     return NetworkConfig(
         actor_listen=r.endpoints("actor_listen", d.actor_listen),
@@ -87,9 +88,9 @@ def _network(t: Mapping[str, Any], source: str) -> NetworkConfig:
     )
 
 
-def _link(t: Mapping[str, Any], source: str, where: str) -> LinkConfig:
-    _only(t, set(LinkConfig.__dataclass_fields__), source, where)
-    r = _Reader(source, where, t)
+def link_table(t: Mapping[str, Any], source: str, where: str) -> LinkConfig:
+    check_keys(t, set(LinkConfig.__dataclass_fields__), source, where)
+    r = FieldReader(source, where, t)
     cfg = LinkConfig(
         rate_bps=r.number("rate_bps", None, positive=True),
         burst_bits=r.integer("burst_bits", None, lo=1),
@@ -104,35 +105,33 @@ def _link(t: Mapping[str, Any], source: str, where: str) -> LinkConfig:
     return cfg
 
 
-def _vehicles(t: Mapping[str, Any], source: str) -> VehiclesConfig:
+def vehicles_table(t: Mapping[str, Any], source: str) -> VehiclesConfig:
     """The [vehicles] table, checked against the vehicles ``tde launch`` starts (default
     ``tde vehicle`` settings): the altitude within their altitude fence, a lockstep step of
     at least one of their physics steps (and at most one TDE_STEP), a speed-up they accept."""
-    from sim.vehicle.config import MAX_SPEEDUP, MAX_STEP_S, VehicleConfig
-
-    _only(t, set(VehiclesConfig.__dataclass_fields__), source, "[vehicles]")
-    r = _Reader(source, "[vehicles]", t)
+    check_keys(t, set(VehiclesConfig.__dataclass_fields__), source, "[vehicles]")
+    r = FieldReader(source, "[vehicles]", t)
     cfg = VehiclesConfig(**{
         k: r.boolean(k, v) if isinstance(v, bool) else r.number(k, v, positive=True)
         for k, v in asdict(VehiclesConfig()).items()
     })
-    vehicle = VehicleConfig()
+    fence, dt = DEFAULT_MAX_ALT_M, DEFAULT_PHYSICS_DT_S  # those of the vehicles launched
     limits = {
-        "altitude_m": (cfg.altitude_m <= vehicle.max_alt_m,
-                       f"must be at most {vehicle.max_alt_m:g} m, the altitude fence of the "
+        "altitude_m": (cfg.altitude_m <= fence,
+                       f"must be at most {fence:g} m, the altitude fence of the "
                        f"vehicles tde launch starts (every takeoff above it is refused)"),
-        "lockstep_step_s": (vehicle.physics_dt_s <= cfg.lockstep_step_s <= MAX_STEP_S,
-                            f"must lie in [{vehicle.physics_dt_s:g}, {MAX_STEP_S:g}] s: at "
+        "lockstep_step_s": (dt <= cfg.lockstep_step_s <= MAX_STEP_S,
+                            f"must lie in [{dt:g}, {MAX_STEP_S:g}] s: at "
                             f"least one physics step of the vehicles, at most one TDE_STEP"),
         "speedup": (cfg.speedup <= MAX_SPEEDUP, f"must be at most {MAX_SPEEDUP:g}"),
     }
     for key, (ok, what) in limits.items():
         if not ok and key in t:
-            raise r._fail(key, what)
+            raise r.fail(key, what)
     return cfg
 
 
-def _sensor_entries(items: Any, source: str, default_link: Mapping[str, Any]
+def sensor_entries_of(items: Any, source: str, default_link: Mapping[str, Any]
                     ) -> dict[int, SensorEntry]:
     """The [[sensor]] tables; a Sensor's ``link`` fields override the [link] table's."""
     if not isinstance(items, list) or not all(isinstance(x, dict) for x in items):
@@ -140,8 +139,8 @@ def _sensor_entries(items: Any, source: str, default_link: Mapping[str, Any]
     out: dict[int, SensorEntry] = {}
     for n, item in enumerate(items):
         where = f"[[sensor]] #{n + 1}"
-        _only(item, {"id", "start", "link"}, source, where)
-        r = _Reader(source, where, item)
+        check_keys(item, {"id", "start", "link"}, source, where)
+        r = FieldReader(source, where, item)
         if "id" not in item:
             raise MissionError(f"{source}: {where}: field 'id' is required")
         sid = r.integer("id", None, lo=1, hi=MAX_SENSORS)
@@ -153,7 +152,7 @@ def _sensor_entries(items: Any, source: str, default_link: Mapping[str, Any]
             raise MissionError(f"{source}: {where}: field 'link' must be a table")
         out[sid] = SensorEntry(
             start=r.cell("start"),
-            link=_link({**default_link, **link}, source, f"{where} link")
+            link=link_table({**default_link, **link}, source, f"{where} link")
             if link is not None else None,
         )
     return out
