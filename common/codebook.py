@@ -1,9 +1,9 @@
 """Compression templates and the codebook Theta = {1, ..., K} (paper, "Preliminaries", Fig. 2).
 
 A :class:`Template` is one ``A^theta`` of Eq. (variance) on an odd-sided window; a
-:class:`Codebook` holds K of them on one window, theta 1-based; the TOML format is in
-:func:`load_codebook`. Which templates are the paper's and which are ours:
-``docs/design.md``, "Compression and the payload". The default codebook
+:class:`Codebook` holds K of them on one window, theta 1-based; custom codebooks are read
+from TOML by :func:`common.codebook_toml.load_codebook`. Which templates are the paper's
+and which are ours: ``docs/design.md``, "Compression and the payload". The default codebook
 (:func:`default_codebook`, the 7 x 7 Sensor window), one letter per compressed cell in
 group order (``SYMBOLS``), ``'.'`` = left out (the tests read these pictures)::
 
@@ -39,7 +39,6 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -336,30 +335,3 @@ __all__ = [
     "template_from_grid",
 ]
 
-
-def load_codebook(path: str | Path) -> Codebook:
-    """Read a codebook from a TOML file; CodebookError names the file, template and fault.
-
-    An optional top-level ``window = [h, w]`` and one ``[[template]]`` table per
-    template, in theta order (the first is theta = 1). Each has a ``name`` and
-    either a picture (``grid``, read by :func:`template_from_grid`) or explicit groups::
-
-        [[template]]
-        name = "rows"
-        grid = \"\"\"
-        AAAAAAA
-        ...
-        \"\"\"
-
-        [[template]]
-        name = "two cells"
-        height = 7
-        width = 7
-        groups = [[[0, 0], [0, 1]], [[3, 3]]]   # per compressed cell: [row, col] members
-
-    Window sides must be odd (the window is centred on the sender), every template of a
-    codebook has the same window, and names are unique.
-    """
-    from common.codebook_toml import load_codebook_file
-
-    return load_codebook_file(path)

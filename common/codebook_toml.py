@@ -1,4 +1,4 @@
-"""Custom codebooks from TOML files (format: :func:`common.codebook.load_codebook`).
+"""Custom codebooks from TOML files (format: :func:`load_codebook`).
 
 Every fault raises :class:`common.codebook.CodebookError` naming the file,
 the template and what is wrong.
@@ -23,8 +23,29 @@ from common.tomlfile import read_toml
 _TEMPLATE_KEYS = {"name", "grid", "height", "width", "groups"}
 
 
-def load_codebook_file(path: str | Path) -> Codebook:
-    """Read a codebook from a TOML file (format: :func:`common.codebook.load_codebook`)."""
+def load_codebook(path: str | Path) -> Codebook:
+    """Read a codebook from a TOML file; CodebookError names the file, template and fault.
+
+    An optional top-level ``window = [h, w]`` and one ``[[template]]`` table per
+    template, in theta order (the first is theta = 1). Each has a ``name`` and
+    either a picture (``grid``, read by :func:`template_from_grid`) or explicit groups::
+
+        [[template]]
+        name = "rows"
+        grid = \"\"\"
+        AAAAAAA
+        ...
+        \"\"\"
+
+        [[template]]
+        name = "two cells"
+        height = 7
+        width = 7
+        groups = [[[0, 0], [0, 1]], [[3, 3]]]   # per compressed cell: [row, col] members
+
+    Window sides must be odd (the window is centred on the sender), every template of a
+    codebook has the same window, and names are unique.
+    """
     path = Path(path)
     data = read_toml(path, CodebookError)
     return codebook_from_mapping(data, source=str(path))

@@ -15,10 +15,9 @@ from common.codebook import (
     CodebookError,
     Template,
     default_codebook,
-    load_codebook,
     template_from_grid,
 )
-from common.codebook_toml import codebook_to_toml
+from common.codebook_toml import codebook_to_toml, load_codebook
 from common.errors import TdeError
 
 EXPECTED_K = {1: 49, 2: 25, 3: 17, 4: 13, 5: 9, 6: 5, 7: 4, 8: 7, 9: 7, 10: 1}
