@@ -5,7 +5,7 @@
 pieces are in :mod:`deploy.netns_shaping`). Nothing is created in the host namespace;
 teardown deletes the namespaces, and :func:`cleanup_stale` removes those a SIGKILLed run
 left. Layout, units and teardown: ``docs/deployment.md``, "Emulated networks"; the CLI is
-:mod:`deploy.netns_cli`.
+:mod:`deploy.netns_cli` (``python -m deploy.netns_cli``).
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ import re
 import secrets
 import signal
 import subprocess
-import sys
 import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -36,18 +35,18 @@ from deploy.netns_shaping import (
     shape_link,
 )
 from deploy.netns_system import (
-    _PREFIX_RE,
     ETC_NETNS,
-    _check_name,
-    _kill_namespace,
-    _sh,
-    _terminate,
+    PREFIX_RE,
+    check_name,
     check_support,
     cleanup_stale,
+    kill_namespace,
     list_namespaces,
     namespace_pids,
     parse_namespace_name,
     pid_alive,
+    run_tool,
+    terminate,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -106,8 +105,8 @@ class EmulatedNetwork:
         hosts: Sequence[str] = ("a", "b"),
         links: Mapping[str, LinkSpec] | None = None,
     ) -> None:
-        self.prefix = _check_name(name_prefix, _PREFIX_RE, "name_prefix")
-        self.hosts = tuple(_check_name(h, _HOST_RE, "host") for h in hosts)
+        self.prefix = check_name(name_prefix, PREFIX_RE, "name_prefix")
+        self.hosts = tuple(check_name(h, _HOST_RE, "host") for h in hosts)
         if not self.hosts or len(set(self.hosts)) != len(self.hosts) or HUB in self.hosts:
             raise NetnsError(f"hosts: {list(hosts)} must be 1-200 distinct names, not {HUB!r}")
         if len(self.hosts) > 200:
@@ -164,9 +163,9 @@ class EmulatedNetwork:
                 relay.stop()
         for proc in self._procs:
             with contextlib.suppress(OSError):
-                _terminate(proc)
+                terminate(proc)
         for name in reversed(self._created):
-            _kill_namespace(name)
+            kill_namespace(name)
         self._created.clear()
         atexit.unregister(self.down)
         _track(self, False)
@@ -191,11 +190,11 @@ class EmulatedNetwork:
             self._sync_filters()
 
     def _add_namespace(self, name: str) -> None:
-        _sh(["ip", "netns", "add", name])
+        run_tool(["ip", "netns", "add", name])
         self._created.append(name)
         self._ip(name, "link", "set", "lo", "up")
         # No IPv6: its neighbour discovery and MLD chatter would cross the shaped links.
-        _sh(["ip", "netns", "exec", name, "sh", "-c", "for k in all default; do "
+        run_tool(["ip", "netns", "exec", name, "sh", "-c", "for k in all default; do "
              "echo 1 > /proc/sys/net/ipv6/conf/$k/disable_ipv6; done"], check=False)
 
     def _write_hosts(self) -> None:
@@ -238,7 +237,7 @@ class EmulatedNetwork:
 
     def call(self, host: str, argv: Sequence[str], *, timeout: float = 30.0, check: bool = True):
         """Run ``argv`` in ``host``'s namespace to completion; a CompletedProcess (text)."""
-        return _sh(["ip", "netns", "exec", self.namespace(host), *argv], timeout=timeout,
+        return run_tool(["ip", "netns", "exec", self.namespace(host), *argv], timeout=timeout,
                    check=check)
 
     def _run_in(self, ns: str, argv: Sequence[str], **popen_kwargs: Any) -> subprocess.Popen:
@@ -306,13 +305,7 @@ class EmulatedNetwork:
             self._filtered.add(ns)
 
     def _ip(self, ns: str, *args: str) -> None:
-        _sh(["ip", "-n", ns, *args])
-
-
-if __name__ == "__main__":  # python -m deploy.netns ...: the CLI lives in deploy/netns_cli.py
-    from deploy.netns_cli import main
-
-    sys.exit(main())
+        run_tool(["ip", "-n", ns, *args])
 
 
 __all__ = [

@@ -1,4 +1,4 @@
-"""``python -m deploy.netns up|down|status``: the emulated network from a shell.
+"""``python -m deploy.netns_cli up|down|status``: the emulated network from a shell.
 
 ``up`` builds a network, prints every host's namespace and address (and each relay's
 endpoint) and waits, tearing it all down on Ctrl-C or SIGTERM; ``down`` deletes what
@@ -105,7 +105,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m deploy.netns", description="Emulated multi-host networks (root)."
+        prog="python -m deploy.netns_cli", description="Emulated multi-host networks (root)."
     )
     sub = parser.add_subparsers(dest="command", required=True)
     up = sub.add_parser("up", help="create a network, print it, tear it down on Ctrl-C")

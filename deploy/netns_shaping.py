@@ -22,7 +22,7 @@ from typing import Any
 
 from common.transport.tcp_relay import RelayCounts
 from deploy.netns_errors import NetnsError
-from deploy.netns_system import _sh, _terminate
+from deploy.netns_system import run_tool, terminate
 
 LOSS_CHAIN = "TDE_LOSS"
 PARTITION_CHAIN = "TDE_PARTITION"
@@ -87,9 +87,9 @@ def parse_link_spec(text: str) -> LinkSpec:
 def shape_link(ns: str, iface: str, spec: LinkSpec) -> None:
     """Make ``iface``'s egress in namespace ``ns`` a tbf at ``spec``'s rate (or unshaped)."""
     if spec.rate_kbit is None:
-        _sh(["tc", "-n", ns, "qdisc", "del", "dev", iface, "root"], check=False)
+        run_tool(["tc", "-n", ns, "qdisc", "del", "dev", iface, "root"], check=False)
     else:
-        _sh(["tc", "-n", ns, "qdisc", "replace", "dev", iface, "root", "tbf",
+        run_tool(["tc", "-n", ns, "qdisc", "replace", "dev", iface, "root", "tbf",
              "rate", f"{round(spec.rate_kbit * 1000)}bit", "burst", str(spec.burst),
              "latency", f"{spec.queue_ms}ms"])
 
@@ -123,7 +123,8 @@ def filter_ruleset(*, iface: str, own: str | None, addresses: Mapping[str, str],
 
 def apply_filters(ns: str, ruleset: str) -> None:
     """Load a :func:`filter_ruleset` into namespace ``ns`` (one iptables-restore)."""
-    _sh(["ip", "netns", "exec", ns, "iptables-restore", "-w", "5", "--noflush"], stdin=ruleset)
+    run_tool(["ip", "netns", "exec", ns, "iptables-restore", "-w", "5", "--noflush"],
+             stdin=ruleset)
 
 
 # ------------------------------------------------------------------ delay (relay)
@@ -156,8 +157,8 @@ class DelayRelay:
 
 
 def relay_argv(listen_address: str, target: str, delay_ms: float) -> list[str]:
-    """The relay process (``python -m deploy.netns relay``) on ``listen_address``, a free port."""
-    return [sys.executable, "-m", "deploy.netns", "relay", "--listen", f"{listen_address}:0",
+    """The relay (``python -m deploy.netns_cli relay``) on a free port of ``listen_address``."""
+    return [sys.executable, "-m", "deploy.netns_cli", "relay", "--listen", f"{listen_address}:0",
             "--target", target, "--delay-ms", str(delay_ms)]
 
 
@@ -167,6 +168,6 @@ def await_relay(proc: subprocess.Popen, address: str, target: str, delay_ms: flo
     ready, _, _ = select.select([proc.stdout], [], [], timeout)
     line = proc.stdout.readline() if ready else ""
     if not line.startswith("ready "):
-        _terminate(proc)
+        terminate(proc)
         raise NetnsError(f"relay to {target} did not start: {line!r} {proc.stderr.read()!r}")
     return DelayRelay(proc, address, int(line.split()[1]), delay_ms)

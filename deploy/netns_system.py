@@ -1,4 +1,8 @@
-"""System plumbing for :mod:`deploy.netns`: shell commands, capability checks, stale cleanup."""
+"""System plumbing for :mod:`deploy.netns`: shell commands, capability checks, stale cleanup.
+
+:func:`run_tool`, :func:`terminate`, :func:`kill_namespace`, :func:`check_name` and
+:data:`PREFIX_RE` are the pieces :mod:`deploy.netns` and :mod:`deploy.netns_shaping` build on.
+"""
 
 from __future__ import annotations
 
@@ -16,9 +20,14 @@ from pathlib import Path
 from deploy.netns_errors import NetnsError, NetnsUnavailableError
 
 ETC_NETNS = Path("/etc/netns")
-_PREFIX_RE = re.compile(r"[a-z][a-z0-9]{0,7}")
+PREFIX_RE = re.compile(r"[a-z][a-z0-9]{0,7}")  # a namespace name prefix (see check_name)
 
-def _sh(argv: Sequence[str], *, timeout: float = 15.0, check: bool = True, stdin: str = ""):
+
+def run_tool(argv: Sequence[str], *, timeout: float = 15.0, check: bool = True, stdin: str = ""):
+    """Run ``argv`` (ip, tc, iptables...), its output captured; ``check``: NetnsError on failure.
+
+    A missing tool raises :class:`NetnsUnavailableError`; no answer in ``timeout`` s, NetnsError.
+    """
     try:
         out = subprocess.run(list(argv), capture_output=True, text=True, timeout=timeout,
                              input=stdin)
@@ -46,15 +55,15 @@ def check_support(*, iptables: bool = False, probe: bool = False) -> None:
         )
     if probe:
         name = f"tdeprobe-{os.getpid()}-{secrets.token_hex(2)}-x"
-        made = _sh(["ip", "netns", "add", name], check=False)
-        _sh(["ip", "netns", "del", name], check=False)
+        made = run_tool(["ip", "netns", "add", name], check=False)
+        run_tool(["ip", "netns", "del", name], check=False)
         if made.returncode != 0:
             raise NetnsUnavailableError(f"cannot create a network namespace: {made.stderr.strip()}")
 
 
 def list_namespaces() -> list[str]:
     """Names of every named network namespace on this machine (``ip netns list``)."""
-    out = _sh(["ip", "netns", "list"]).stdout
+    out = run_tool(["ip", "netns", "list"]).stdout
     return [line.split()[0] for line in out.splitlines() if line.strip()]
 
 
@@ -77,16 +86,16 @@ def pid_alive(pid: int) -> bool:
 
 def namespace_pids(name: str) -> list[int]:
     """Processes running inside namespace ``name`` (none if it does not exist)."""
-    out = _sh(["ip", "netns", "pids", name], check=False).stdout.split()
+    out = run_tool(["ip", "netns", "pids", name], check=False).stdout.split()
     return [int(p) for p in out if p.isdigit()]
 
 
-def _kill_namespace(name: str) -> None:
+def kill_namespace(name: str) -> None:
     """SIGKILL what still runs inside namespace ``name`` (only ours), then delete it."""
     for pid in namespace_pids(name):
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGKILL)
-    _sh(["ip", "netns", "del", name], check=False)
+    run_tool(["ip", "netns", "del", name], check=False)
     shutil.rmtree(ETC_NETNS / name, ignore_errors=True)
     with contextlib.suppress(OSError):
         ETC_NETNS.rmdir()  # only if empty: iproute2's convention directory, made by us
@@ -98,25 +107,27 @@ def cleanup_stale(prefix: str = "tde", *, include_live: bool = False) -> list[st
     ``include_live`` also removes those of running creators. Other namespaces (other
     prefixes, other tools) are never touched. Returns the names removed.
     """
-    _check_name(prefix, _PREFIX_RE, "name_prefix")
+    check_name(prefix, PREFIX_RE, "name_prefix")
     removed = []
     leftovers = [p.name for p in ETC_NETNS.iterdir()] if ETC_NETNS.is_dir() else []
     for name in dict.fromkeys([*list_namespaces(), *leftovers]):
         parsed = parse_namespace_name(name, prefix)
         if parsed is None or (not include_live and pid_alive(parsed[0])):
             continue
-        _kill_namespace(name)
+        kill_namespace(name)
         removed.append(name)
     return removed
 
 
-def _check_name(value: str, pattern: re.Pattern[str], what: str) -> str:
+def check_name(value: str, pattern: re.Pattern[str], what: str) -> str:
+    """``value`` if it is a string matching ``pattern`` in full, else NetnsError naming ``what``."""
     if not isinstance(value, str) or not pattern.fullmatch(value):
         raise NetnsError(f"{what}: {value!r} must match {pattern.pattern}")
     return value
 
 
-def _terminate(proc: subprocess.Popen, grace_s: float = 2.0) -> None:
+def terminate(proc: subprocess.Popen, grace_s: float = 2.0) -> None:
+    """SIGTERM ``proc`` if it still runs, SIGKILL it after ``grace_s`` s; wait for it."""
     if proc.poll() is None:
         with contextlib.suppress(ProcessLookupError):
             proc.terminate()

@@ -291,7 +291,7 @@ def test_cleanup_stale_removes_only_dead_runs(child_network) -> None:
 @pytest.mark.netns
 def test_cli_up_prints_the_network_and_ctrl_c_tears_it_down(netns_ok) -> None:
     up = subprocess.Popen(
-        [PY, "-m", "deploy.netns", "up", "--prefix", PREFIX, "--hosts", "actor,s1",
+        [PY, "-m", "deploy.netns_cli", "up", "--prefix", PREFIX, "--hosts", "actor,s1",
          "--link", "s1:rate_kbit=64,loss_pct=2", "--relay", "s1:actor:7447"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
@@ -325,14 +325,14 @@ def test_cli_up_prints_the_network_and_ctrl_c_tears_it_down(netns_ok) -> None:
 @pytest.mark.netns
 def test_cli_status_and_down_run(netns_ok) -> None:
     for cmd in (["status", "--prefix", PREFIX], ["down", "--prefix", PREFIX]):
-        out = subprocess.run([PY, "-m", "deploy.netns", *cmd], cwd=ROOT, capture_output=True,
+        out = subprocess.run([PY, "-m", "deploy.netns_cli", *cmd], cwd=ROOT, capture_output=True,
                              text=True, timeout=30)
         assert out.returncode == 0, out.stderr
-    bad = subprocess.run([PY, "-m", "deploy.netns", "up", "--hosts", "a", "--link", "a:x=1"],
+    bad = subprocess.run([PY, "-m", "deploy.netns_cli", "up", "--hosts", "a", "--link", "a:x=1"],
                          cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "x" in bad.stderr
     for relay in ("s1:actor", "s1:actor:abc", "s1::7447", "s1:actor:70000"):
-        bad = subprocess.run([PY, "-m", "deploy.netns", "up", "--hosts", "actor,s1", "--relay",
+        bad = subprocess.run([PY, "-m", "deploy.netns_cli", "up", "--hosts", "actor,s1", "--relay",
                               relay], cwd=ROOT, capture_output=True, text=True, timeout=30)
         assert bad.returncode == 2, bad.stderr
         assert "expected HOST:TARGET:PORT" in bad.stderr and "Traceback" not in bad.stderr
