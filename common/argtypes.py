@@ -1,6 +1,6 @@
-"""Command-line checks: argparse types for counts and seeds (a bad value is an argparse
-error, exit 2, one line naming the flag, never a traceback later in the run) and the
-output folder, created before any work."""
+"""Command-line checks: argparse types for counts, seeds, cells, rounds and map sizes (a
+bad value is an argparse error, exit 2, one line naming the flag, never a traceback later
+in the run) and the output folder, created before any work."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import os
 from pathlib import Path
 
 from common.errors import UserError
+from common.grid import Cell
 
 
 def _int(text: str, least: int, what: str) -> int:
@@ -66,3 +67,39 @@ def make_out_dir(path: Path, flag: str = "--out") -> Path:
     if not os.access(path, os.W_OK | os.X_OK):
         raise UserError(f"{flag} {path}: the folder is not writable")
     return path
+
+
+def cell(text: str) -> Cell:
+    """A cell ``R,C`` (row, col; range-checked against the map later)."""
+    parts = text.replace(" ", "").split(",")
+    if len(parts) != 2 or not all(p.lstrip("-").isdigit() for p in parts):
+        raise argparse.ArgumentTypeError(f"expected R,C (two integers), got {text!r}")
+    return int(parts[0]), int(parts[1])
+
+
+def cells(text: str) -> list[Cell]:
+    """Cells ``R,C;R,C`` (Sensor starts)."""
+    return [cell(p) for p in text.split(";") if p.strip()]
+
+
+def rounds(text: str) -> list[int]:
+    """Rounds ``T1,T2`` (integers >= 0: the snapshots to draw)."""
+    try:
+        values = [int(p) for p in text.split(",") if p.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers like 8,61, got {text!r}") from None
+    if not values or min(values) < 0:
+        raise argparse.ArgumentTypeError(f"expected rounds >= 0 like 8,61, got {text!r}")
+    return values
+
+
+def map_size(text: str) -> tuple[int, int]:
+    """A map size ``H`` or ``HxW`` (cells, >= 1): ``(H, W)``."""
+    parts = text.lower().split("x")
+    try:
+        dims = [int(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected H or HxW, got {text!r}") from None
+    if len(dims) not in (1, 2) or min(dims) < 1:
+        raise argparse.ArgumentTypeError(f"expected H or HxW, got {text!r}")
+    return (dims[0], dims[-1])

@@ -1,5 +1,6 @@
-"""Process lifecycle helpers shared by the Zenoh peers and the vehicle shim.
+"""Process lifecycle helpers shared by the Zenoh peers, the vehicle shim and the commands.
 
+:func:`run_parsed` runs a parsed ``tde`` command (input errors: one line, exit 2);
 :func:`install_stop` turns SIGINT/SIGTERM into a stop event; :func:`setup_logging`
 gives every runtime process a role-tagged, rate-limited log (:class:`RateLimit`).
 A child started by ``tde launch`` must not outlive the launcher, even when the
@@ -17,10 +18,26 @@ import signal
 import sys
 import threading
 
+from common.errors import TdeError
+
 #: How often the parent is checked, in seconds.
 PARENT_POLL_S = 0.5
 
 log = logging.getLogger("tde.runtime")
+
+
+def run_parsed(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
+    """Parse ``argv`` and run the chosen subcommand; input errors print one line, exit 2."""
+    args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # for the records of a run
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except TdeError as e:
+        print(f"tde {args.command}: error: {e}", file=sys.stderr)
+        return 2
 
 
 def install_stop(args: argparse.Namespace, logger: logging.Logger = log) -> threading.Event:

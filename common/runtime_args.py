@@ -1,7 +1,7 @@
 """The flags every runtime command shares (the mission file and its overrides, the Zenoh
-endpoints), the mission they load and the Zenoh bus they open: for ``tde actor``,
-``tde sensor`` (common/runtime_cli.py), ``tde launch`` (sim/launch.py) and ``tde bench
-round``."""
+endpoints), the mission they load, the Zenoh bus they open and their ``--ready-lines``:
+for ``tde actor`` (actor/cli.py), ``tde sensor`` (sensor/cli.py), ``tde launch``
+(sim/launch.py) and ``tde bench round``."""
 
 from __future__ import annotations
 
@@ -62,6 +62,12 @@ def load_cli_mission(args: argparse.Namespace):
     )
     mission.check()
     return mission
+
+
+def ready_line(args: argparse.Namespace, text: str) -> None:
+    """Print one READY/ROUND/DONE line on stdout with ``--ready-lines`` (for tde launch)."""
+    if args.ready_lines:
+        print(text, flush=True)
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:

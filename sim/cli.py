@@ -8,9 +8,18 @@ import json
 import sys
 from pathlib import Path
 
-from common.argtypes import make_out_dir, nonneg_int, pos_int, unit_float
+from common.argtypes import (
+    cell,
+    cells,
+    make_out_dir,
+    map_size,
+    nonneg_int,
+    pos_int,
+    rounds,
+    unit_float,
+)
 from common.errors import UserError
-from common.grid import Cell, GridMap
+from common.grid import GridMap
 from common.params import Params, load_params
 
 
@@ -19,13 +28,13 @@ def add_map_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="TOML file with a [params] table")
     p.add_argument("--map", type=Path, help="map file (.yaml ROS map_server, .map Moving AI, .npy);"
                    " default: the built-in 64 x 64 Jacksboro terrain map")
-    p.add_argument("--map-size", type=_size, metavar="H[xW]",
+    p.add_argument("--map-size", type=map_size, metavar="H[xW]",
                    help="resample the map to this size by block means")
     p.add_argument("--map-unknown", type=unit_float, default=0.5, metavar="V",
                    help="value of a ROS map's unknown cells, in [0, 1] (default 0.5: "
                    "traversable; 1: a wall)")
-    p.add_argument("--start", type=_cell, metavar="R,C", help="Actor start (row,col)")
-    p.add_argument("--goal", type=_cell, metavar="R,C", help="Actor goal (row,col)")
+    p.add_argument("--start", type=cell, metavar="R,C", help="Actor start (row,col)")
+    p.add_argument("--goal", type=cell, metavar="R,C", help="Actor goal (row,col)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one parameter, e.g. --set beta=0.5 (repeatable)")
 
@@ -74,12 +83,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sensors", type=int,
                    help="number of Sensors (default 3; 1 for tde-single, as, fi; "
                    "the number of --sensor-starts when given)")
-    p.add_argument("--sensor-starts", type=_cells, metavar="R,C;R,C",
+    p.add_argument("--sensor-starts", type=cells, metavar="R,C;R,C",
                    help="Sensor start cells (default: drawn from --seed)")
     p.add_argument("--direction", choices=["cw", "ccw"], default="cw",
                    help="square direction for the predefined-path methods")
     p.add_argument("--seed", type=nonneg_int, default=0)
-    p.add_argument("--snapshot", type=_ints, default=[], metavar="T1,T2",
+    p.add_argument("--snapshot", type=rounds, default=[], metavar="T1,T2",
                    help="write Fig. 7-style snapshots at these rounds (needs --out)")
     p.add_argument("--out", type=Path, help="folder for summary.json and figures")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -136,9 +145,9 @@ def run_sim(args: argparse.Namespace) -> int:
                "ell": params.ell, "plan_on": params.plan_on,
                "diagnosis": res.diagnosis_summary((base.cost, base.steps), default_codebook())}
     if args.out:
-        write_episode_outputs(args.out, grid, res, summary, args.snapshot)
-        from sim import figures
+        from common import figures
 
+        figures.write_episode_outputs(args.out, grid, res, summary, args.snapshot)
         figures.diagnosis(grid.values, res, args.out / "diagnosis.png", eps=params.eps,
                           uninformed_path=base.actor_path)
     if args.json:
@@ -150,23 +159,10 @@ def run_sim(args: argparse.Namespace) -> int:
     return 0
 
 
-def write_episode_outputs(out: Path, grid: GridMap, res, summary: dict,
-                          snapshots: list[int]) -> None:
-    from sim import figures
-
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    for t in snapshots or [res.steps // 2, res.steps]:
-        t = min(t, res.steps)  # after the last step the picture no longer changes
-        figures.snapshot(grid.values, res, t, out / f"snapshot_t{t}.png")
-    if res.estimate is not None:
-        figures.decoded_maps(grid.values, res.estimate, res.uncertainty, out / "decoded.png")
-
-
 def run_experiment(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from sim import figures
+    from common import figures
     from sim.experiments import SCENARIOS, markdown_table, run_scenario
 
     if args.scenario == "link-budget":
@@ -230,17 +226,6 @@ def write_diagnoses(path: Path, diagnoses: list[dict], rows: list[dict], summary
                 d["sentence"] = explain(d, cost=row["cost"], steps=row["steps"],
                                         uninformed=(c_max, int(steps_u)))
             f.write(json.dumps(d) + "\n")
-
-
-def _cell(text: str) -> Cell:
-    parts = text.replace(" ", "").split(",")
-    if len(parts) != 2 or not all(p.lstrip("-").isdigit() for p in parts):
-        raise argparse.ArgumentTypeError(f"expected R,C (two integers), got {text!r}")
-    return int(parts[0]), int(parts[1])
-
-
-def _cells(text: str) -> list[Cell]:
-    return [_cell(p) for p in text.split(";") if p.strip()]
 
 
 class PartialRuns:
@@ -307,27 +292,6 @@ def _sensor_count(args: argparse.Namespace) -> int:
     if not 0 <= n <= 255:
         raise UserError(f"--sensors must lie in 0..255, got {n}")
     return n
-
-
-def _ints(text: str) -> list[int]:
-    try:
-        values = [int(p) for p in text.split(",") if p.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected integers like 8,61, got {text!r}") from None
-    if not values or min(values) < 0:
-        raise argparse.ArgumentTypeError(f"expected rounds >= 0 like 8,61, got {text!r}")
-    return values
-
-
-def _size(text: str) -> tuple[int, int]:
-    parts = text.lower().split("x")
-    try:
-        dims = [int(p) for p in parts]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected H or HxW, got {text!r}") from None
-    if len(dims) not in (1, 2) or min(dims) < 1:
-        raise argparse.ArgumentTypeError(f"expected H or HxW, got {text!r}")
-    return (dims[0], dims[-1])
 
 
 def _toml_value(text: str):

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from common.argtypes import make_out_dir
+from common.argtypes import make_out_dir, rounds
 from common.errors import TdeError, UserError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -79,7 +79,7 @@ class Launch:
             env.setdefault(var, "1")
         with open(log_path, "ab") as logf:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "common.runtime_cli", *argv],
+                [sys.executable, "-m", "sim.runtime_cli", *argv],
                 stdin=subprocess.DEVNULL, stdout=subprocess.PIPE if stdout_lines else logf,
                 stderr=logf, env=env, start_new_session=True,
             )
@@ -256,6 +256,12 @@ def merge_sensor_reports(summary: dict[str, Any], workdir: Path, ids: list[int],
 
 
 # ------------------------------------------------------------------ the command
+def register(sub: argparse._SubParsersAction) -> None:
+    la = sub.add_parser("launch", help="run Actor + Sensors as local processes over Zenoh")
+    add_arguments(la)
+    la.set_defaults(func=run)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from common.runtime_args import add_mission_arguments
 
@@ -263,7 +269,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicles", action="store_true",
                    help="one MAVLink vehicle per Sensor (lockstep unless the mission says not)")
     p.add_argument("--out", type=Path, help="folder for summary.json, the figures and the logs")
-    p.add_argument("--snapshot", type=_ints, default=[], metavar="T1,T2",
+    p.add_argument("--snapshot", type=rounds, default=[], metavar="T1,T2",
                    help="rounds of the Fig. 7-style snapshots (with --out)")
     p.add_argument("--timeout", type=float, default=1800.0,
                    help="seconds before every process is stopped (default 1800)")
@@ -272,15 +278,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the Actor's payload log (tde actor --log): replayed if FILE exists")
 
 
-def _ints(text: str) -> list[int]:
-    from sim.cli import _ints as parse
-
-    return parse(text)
-
-
 def run(args: argparse.Namespace) -> int:
+    from actor.cli import summary_line
     from common.runtime_args import load_cli_mission, mission_argv
-    from common.runtime_cli import summary_line
 
     mission = load_cli_mission(args)  # fail on bad input before starting anything
     if args.vehicles or mission.vehicles.enabled:

@@ -106,7 +106,7 @@ def netns_episode(grid: GridMap, params: Params, starts: Sequence[Cell],
 
 def _run(net, d: Path, n: int) -> LinkEpisode:
     cfg = ["--config", str(d / "mission.toml")]
-    cli = [sys.executable, "-m", "common.runtime_cli"]
+    cli = [sys.executable, "-m", "sim.runtime_cli"]
     env = {"PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
            "PATH": "/usr/bin:/bin"}
     with open(d / "actor.log", "wb") as alog:

@@ -99,7 +99,7 @@ def test_a_sensor_process_with_the_wrong_ca_says_why_no_actor_came(
     conf.write_text(text)
     stats = tmp_path / "stats.json"
     out = subprocess.run(
-        [sys.executable, "-m", "common.cli", "sensor", "--id", "1", "--config", str(mission),
+        [sys.executable, "-m", "deploy.main", "sensor", "--id", "1", "--config", str(mission),
          "--zenoh-config", str(conf), "--stats", str(stats)],
         capture_output=True, text=True, timeout=60, cwd=ROOT,
         env={**os.environ, "PYTHONPATH": str(ROOT)},

@@ -46,7 +46,7 @@ class NsProc(Proc):
         env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1",
                "OMP_NUM_THREADS": "1"}
         with open(log, "ab") as f:
-            self.p = net.run(host, [sys.executable, "-m", "common.runtime_cli", *argv], cwd=ROOT,
+            self.p = net.run(host, [sys.executable, "-m", "sim.runtime_cli", *argv], cwd=ROOT,
                              env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                              stderr=f, start_new_session=True)
         self.lines: queue.Queue = queue.Queue()

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[2]
 class Proc:
     """A runtime process whose stdout lines are collected; killed on cleanup if still alive."""
 
-    def __init__(self, argv: list[str], log: Path, *, module: str = "common.runtime_cli"):
+    def __init__(self, argv: list[str], log: Path, *, module: str = "sim.runtime_cli"):
         self.log = log
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
         with open(log, "ab") as f:

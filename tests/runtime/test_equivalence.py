@@ -103,7 +103,7 @@ def test_measured_payload_bits_equal_the_codec_formula() -> None:
 
 # ------------------------------------------------------------------ real processes
 def tde(*args: str, timeout: float = 240) -> dict:
-    out = subprocess.run([sys.executable, "-m", "common.cli", *args], capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "deploy.main", *args], capture_output=True,
                          text=True, timeout=timeout, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads(out.stdout)

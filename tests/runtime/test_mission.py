@@ -254,7 +254,7 @@ def test_vehicle_geometry_too_large_for_the_earth_frame_is_named_before_any_star
     Mission().check_vehicles()  # the defaults: 64 x 5 m
     for argv in (["launch", "--vehicles"], ["sensor", "--id", "1", "--vehicle",
                                             "udpout:127.0.0.1:14550"]):
-        out = subprocess.run([sys.executable, "-m", "common.cli", *argv, "--config", str(p)],
+        out = subprocess.run([sys.executable, "-m", "deploy.main", *argv, "--config", str(p)],
                              capture_output=True, text=True, timeout=60)
         assert out.returncode == 2, out.stderr
         assert "[vehicles] field 'cell_size_m'" in out.stderr and "Traceback" not in out.stderr

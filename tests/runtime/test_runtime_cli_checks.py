@@ -15,7 +15,7 @@ from sensor.vehicle_link import VehicleLink, VehicleLinkError
 
 
 def tde(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "common.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "deploy.main", *args], capture_output=True,
                           text=True, timeout=120)
 
 
@@ -72,7 +72,7 @@ def test_an_actor_on_port_0_prints_the_port_it_bound(tmp_path, where) -> None:
                         'router: ["tcp/127.0.0.1:1"]}}}')
         listen = ["--zenoh-config", str(conf)]
     p = subprocess.Popen(
-        [sys.executable, "-m", "common.cli", "actor", *listen,
+        [sys.executable, "-m", "deploy.main", "actor", *listen,
          "--ready-lines", "--out", str(tmp_path / "out")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )

@@ -8,13 +8,13 @@ import sys
 
 import pytest
 
-from common.cli import main
+from deploy.main import main
 
 BOSTON_START, BOSTON_GOAL = "4,6", "28,30"
 
 
 def tde(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "common.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "deploy.main", *args], capture_output=True,
                           text=True, timeout=timeout)
 
 
@@ -167,7 +167,7 @@ def test_ctrl_c_keeps_the_finished_runs_and_leaves_no_worker_behind(tmp_path, bo
 
     out = tmp_path / "o"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "common.cli", "experiment", "scenario2", "--sims", "40",
+        [sys.executable, "-m", "deploy.main", "experiment", "scenario2", "--sims", "40",
          "--workers", "2", "--map", str(boston_path), "--map-size", "32", "--start",
          BOSTON_START, "--goal", BOSTON_GOAL, "--set", "T=6", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
+from common import figures
 from common.maps import default_map
 from common.methods import method
 from common.params import Params
-from sim import figures
 from sim.episode import run_episode
 
 

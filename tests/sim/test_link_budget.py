@@ -79,7 +79,7 @@ def test_counts_add_up_and_a_slower_link_carries_no_more(small) -> None:
 
 
 def test_cli_json_and_files(tmp_path, capsys) -> None:
-    from common.cli import main
+    from deploy.main import main
 
     out = tmp_path / "lb"
     assert main(["experiment", "link-budget", "--rates", "2,64", "--sims", "1", *SMALL,
@@ -97,7 +97,7 @@ def test_cli_json_and_files(tmp_path, capsys) -> None:
 
 
 def test_cli_rejects_bad_rates(capsys) -> None:
-    from common.cli import main
+    from deploy.main import main
 
     with pytest.raises(SystemExit):
         main(["experiment", "link-budget", "--rates", "0,x"])
@@ -109,8 +109,8 @@ def test_cli_rejects_bad_rates(capsys) -> None:
 @pytest.mark.netns
 @pytest.mark.timeout(120)
 def test_netns_smoke_one_sim_one_rate(tmp_path, capsys) -> None:
-    from common.cli import main
     from deploy import netns
+    from deploy.main import main
 
     try:
         netns.check_support(probe=True)
@@ -133,7 +133,7 @@ def test_netns_smoke_one_sim_one_rate(tmp_path, capsys) -> None:
     ("--deadline-s", "0", "finite number > 0"),
 ])
 def test_bad_link_budget_flags_are_refused_by_the_parser(capsys, flag, value, needle) -> None:
-    from common.cli import main
+    from deploy.main import main
 
     with pytest.raises(SystemExit) as e:
         main(["experiment", "link-budget", f"{flag}={value}"])

@@ -62,7 +62,7 @@ def test_realmap_ratios_use_each_episodes_own_uninformed_cost():
 def test_experiment_diagnose_writes_one_line_per_run(tmp_path):
     import json
 
-    from common.cli import main
+    from deploy.main import main
 
     out = tmp_path / "rm"
     rc = main(["experiment", "realmap", "--map-size", "32", "--pairs", "random", "--sims", "1",

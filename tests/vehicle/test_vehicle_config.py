@@ -174,7 +174,7 @@ def test_vehicle_link_checks_its_endpoint(endpoint) -> None:
 def test_tde_sensor_checks_its_vehicle_endpoint(endpoint) -> None:
     """An OverflowError or io.UnsupportedOperation traceback (exit 1) before; '' flew
     without a vehicle."""
-    out = subprocess.run([sys.executable, "-m", "common.cli", "sensor", "--id", "1",
+    out = subprocess.run([sys.executable, "-m", "deploy.main", "sensor", "--id", "1",
                           "--vehicle", endpoint], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2, out.stderr
     assert "error: --vehicle: endpoint" in out.stderr and "Traceback" not in out.stderr

@@ -5,10 +5,13 @@ the paper source. Colours follow it: the Actor's path so far in blue, its
 predicted path in green; the Sensors' trajectories in red, orange, purple, ... (the
 first in red, as in the paper).
 Maps are drawn with row 0 at the top (the grid convention of common.grid).
+:func:`write_episode_outputs` writes an episode's summary and figures (``tde sim --out``,
+``tde actor --figures``).
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -18,7 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from common.grid import Cell
+from common.grid import Cell, GridMap
 
 # distinct from each other and from the Actor's blue and green
 SENSOR_COLOURS = ("#d62728", "#ff7f0e", "#9467bd", "#e377c2", "#8c564b", "#17becf")
@@ -153,6 +156,19 @@ def ratio_bars(summary: dict, path: Path) -> Path:
     ax.legend(loc="upper right", ncol=3, fontsize=9)
     ax.grid(axis="y", alpha=0.3)
     return _save(fig, path)
+
+
+def write_episode_outputs(out: Path, grid: GridMap, res, summary: dict,
+                          snapshots: list[int]) -> None:
+    """``summary.json``, the snapshots at ``snapshots`` (default: the middle and the end)
+    and, when ``res`` has its estimate, ``decoded.png``, in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    for t in snapshots or [res.steps // 2, res.steps]:
+        t = min(t, res.steps)  # after the last step the picture no longer changes
+        snapshot(grid.values, res, t, out / f"snapshot_t{t}.png")
+    if res.estimate is not None:
+        decoded_maps(grid.values, res.estimate, res.uncertainty, out / "decoded.png")
 
 
 def map_label(source: str) -> str:

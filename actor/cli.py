@@ -1,0 +1,159 @@
+"""``tde actor``: the Actor of a distributed mission as a Zenoh peer.
+
+Its own OS process with its own Zenoh session in peer mode, reading the mission TOML
+(:mod:`common.mission`) with the same overrides as every Sensor; the round loop is
+:func:`actor.runtime.run_actor`. Exit status: 0 the mission ended (goal or step cap), 2 bad
+input (message on stderr), 3 interrupted. Flags, endpoints and the ``--ready-lines``
+protocol: ``docs/runtime.md``, "Commands". Also runnable without the ``tde`` entry point:
+``python -m sim.runtime_cli actor ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+from common.argtypes import make_out_dir, rounds
+from common.lifecycle import install_stop, setup_logging
+from common.runtime_args import (
+    add_mission_arguments,
+    add_zenoh_arguments,
+    load_cli_mission,
+    open_bus,
+    ready_line,
+)
+
+log = logging.getLogger("tde.runtime")
+
+
+# ------------------------------------------------------------------ tde actor
+def run_actor_cmd(args: argparse.Namespace) -> int:
+    from actor.runtime import run_actor
+
+    setup_logging(args, "actor")
+    mission = load_cli_mission(args)
+    if args.out:
+        make_out_dir(args.out)
+    plog = recovered = contents = None
+    if args.log is not None:
+        from actor.replay import fault_wrapped, open_payload_log
+
+        plog, recovered, contents = open_payload_log(args.log, mission)
+        plog = fault_wrapped(plog, os.environ.get("TDE_FAULT_ACTOR_CRASH"))
+    stop = install_stop(args)
+    try:
+        bus, framing, endpoints, _ = open_bus(args, mission, "actor", "actor")
+    except BaseException:
+        if plog is not None:
+            plog.close()
+        raise
+    try:
+        ready_line(args, "READY actor " + " ".join(endpoints))
+        log.info("actor: listening on %s; waiting for Sensors %s", endpoints, mission.sensor_ids)
+
+        def progress(info: dict[str, Any]) -> None:
+            r, c = info["actor"]
+            ready_line(args, f"ROUND {info['t']} {info['active']} {info['accepted']} {r} {c}")
+            if info["active"] or info["t"] % 50 == 0:
+                log.info(
+                    "actor: round %d, %d/%d payloads, actor at (%d, %d)",
+                    info["t"],
+                    info["accepted"],
+                    info["active"],
+                    r,
+                    c,
+                )
+
+        run = run_actor(
+            mission,
+            bus,
+            stop=stop,
+            progress=progress,
+            framing=framing,
+            record=bool(args.out),
+            baseline=not args.no_baseline,
+            payload_log=plog,
+            recovered=recovered,
+        )
+    finally:
+        bus.close()
+        if plog is not None:
+            plog.close()
+    if contents is not None:
+        from actor.replay import recovery_summary
+
+        rec = run.summary["runtime"]
+        rec["recovery"] = {**(rec["recovery"] or {}), **recovery_summary(contents)}
+    if args.out:
+        write_actor_outputs(args.out, mission, run, args.snapshot, figures=args.figures)
+    ready_line(args, "DONE")
+    s = run.summary
+    if args.json:
+        print(json.dumps(s), flush=True)
+    elif not args.ready_lines:
+        print(summary_line(s))
+    return 3 if s["runtime"]["interrupted"] else 0
+
+
+def summary_line(s: dict[str, Any]) -> str:
+    """The one-line summary ``tde sim`` prints, plus the runtime's verdicts."""
+    base = s.get("uninformed_cost")
+    rt, v = s["runtime"], s["verdicts"]
+    return (
+        f"{s['method']}: reached_goal={s['reached_goal']} cost={s['cost']:.3f} "
+        f"(uninformed {base:.3f}) "
+        if base is not None
+        else f"{s['method']}: reached_goal={s['reached_goal']} cost={s['cost']:.3f} "
+    ) + (
+        f"steps={s['steps']} bits={s['bits_total']} | rounds={rt['rounds_communicated']} "
+        f"accepted={v['accepted']} stale={v['stale']} malformed={v['malformed']}"
+    )
+
+
+def write_actor_outputs(
+    out: Path, mission: Any, run: Any, snapshots: list[int], *, figures: bool
+) -> None:
+    """summary.json, timing.json and (with ``figures``) the snapshot and decoded-map PNGs."""
+    from dataclasses import asdict
+
+    from common.figures import write_episode_outputs
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "timing.json").write_text(json.dumps([asdict(r) for r in run.timing]) + "\n")
+    if figures:
+        write_episode_outputs(out, mission.grid, run.result, run.summary, snapshots)
+    else:
+        (out / "summary.json").write_text(json.dumps(run.summary, indent=2) + "\n")
+
+
+# ------------------------------------------------------------------ registration
+def register(sub: argparse._SubParsersAction) -> None:
+    a = sub.add_parser("actor", help="run the Actor as a Zenoh peer")
+    add_mission_arguments(a)
+    add_zenoh_arguments(a)
+    a.add_argument("--out", type=Path, help="folder for summary.json, timing.json (and figures)")
+    a.add_argument("--figures", action="store_true", help="also draw the figures into --out")
+    a.add_argument(
+        "--snapshot",
+        type=rounds,
+        default=[],
+        metavar="T1,T2",
+        help="rounds of the Fig. 7-style snapshots (with --figures)",
+    )
+    a.add_argument(
+        "--no-baseline",
+        action="store_true",
+        help="skip the in-process Uninformed run (uninformed_cost is null)",
+    )
+    a.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    a.add_argument(
+        "--log",
+        type=Path,
+        metavar="FILE",
+        help="append-only payload log; if FILE exists, replay it and resume (crash recovery)",
+    )
+    a.set_defaults(func=run_actor_cmd)
