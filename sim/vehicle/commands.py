@@ -14,17 +14,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from common.mavlink import ml
 from common.mavlink.protocol import MAV_CMD_TDE_STEP, MAX_LOCKSTEP_MS
 from common.vehicle_limits import MAX_STEP_S
 from sim.vehicle import kinematics as kin
 from sim.vehicle.missions import MissionProtocol
-from sim.vehicle.telemetry import AUTOPILOT_VERSION, HOME_POSITION, vehicle_params
-
-if TYPE_CHECKING:
-    from sim.vehicle.mavlink_vehicle import Vehicle
+from sim.vehicle.telemetry import AUTOPILOT_VERSION, HOME_POSITION, Telemetry, vehicle_params
+from sim.vehicle.vehicle_view import VehicleView
 
 #: ArduPilot's magic ARM_DISARM param2 that forces a disarm in the air.
 FORCE_DISARM_MAGIC = 21196
@@ -68,10 +66,18 @@ def _as_int(x: float) -> int | None:
     return int(x)
 
 
+class CommandedVehicle(VehicleView, Protocol):
+    """What :class:`CommandHandler` uses of its vehicle: the view, its telemetry and time."""
+
+    telemetry: Telemetry
+
+    def advance_steps(self, n: int, *, deadline: float | None = None) -> int: ...
+
+
 class CommandHandler:
     """Turns incoming messages into transitions of the vehicle's flight state."""
 
-    def __init__(self, vehicle: Vehicle) -> None:
+    def __init__(self, vehicle: CommandedVehicle) -> None:
         self.v = vehicle
         self._last: dict[tuple[int, int], tuple[tuple, Reply]] = {}
         self._messages: dict[str, Callable[[Any, Any], None]] = {

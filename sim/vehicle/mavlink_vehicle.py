@@ -4,7 +4,8 @@ The flight is :mod:`sim.vehicle.kinematics` (pure); this module turns MAVLink me
 its transitions, streams telemetry and keeps time, in real time with a speed-up or in
 lockstep (time moves only on ``MAV_CMD_TDE_STEP``; no failsafe then). Re-exported here:
 the clocks (:mod:`sim.vehicle.clocks`), the endpoint openers (:mod:`sim.vehicle.links`),
-:class:`VehicleConfig` (:mod:`sim.vehicle.config`), and :func:`check_endpoint`,
+:class:`VehicleConfig` (:mod:`sim.vehicle.config`), :class:`VehicleStats`
+(:mod:`sim.vehicle.vehicle_view`), and :func:`check_endpoint`,
 :func:`signing_key_from_text`, :class:`VehicleError` (:mod:`common.mavlink.endpoints`).
 The message set, time and the failsafe: ``docs/vehicle.md``.
 """
@@ -17,9 +18,7 @@ import math
 import select
 import struct
 import time
-from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 from common.mavlink import mavutil, ml
@@ -38,6 +37,7 @@ from sim.vehicle.links import bound_endpoint as bound_endpoint  # re-exported
 from sim.vehicle.links import open_link as open_link  # re-exported
 from sim.vehicle.links import reap_closed_tcp
 from sim.vehicle.telemetry import Telemetry, statustext_chunks
+from sim.vehicle.vehicle_view import VehicleStats as VehicleStats  # re-exported
 
 log = logging.getLogger("tde.vehicle")
 
@@ -53,28 +53,6 @@ SERVICE_BUDGET_S = 0.04
 CHECK_EVERY_STEPS = 64
 #: Lag (in wall seconds' worth of simulated time) past which the vehicle warns, once.
 LAG_WARN_WALL_S = 1.0
-
-
-@dataclass
-class VehicleStats:
-    """Counters the vehicle keeps of what it heard and what it refused."""
-
-    messages: int = 0
-    malformed: int = 0
-    bad_signature: int = 0
-    ignored: int = 0
-    not_for_me: int = 0
-    duplicates: int = 0
-    handler_errors: int = 0
-    refused_targets: int = 0
-    accepted_targets: int = 0
-    failsafes: int = 0
-    #: Largest lag of the physics behind the real-time clock, simulated seconds.
-    max_lag_s: float = 0.0
-    acks: Counter[str] = field(default_factory=Counter)
-    mission_acks: Counter[str] = field(default_factory=Counter)
-    #: Messages dropped because a value did not fit its field, per message type.
-    send_errors: Counter[str] = field(default_factory=Counter)
 
 
 # -- the vehicle -------------------------------------------------------------------------

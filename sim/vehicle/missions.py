@@ -10,12 +10,10 @@ the mission on connect (MAVProxy's ``wp list``) and would wait forever without a
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from common.mavlink import ml
-
-if TYPE_CHECKING:
-    from sim.vehicle.mavlink_vehicle import Vehicle
+from sim.vehicle.vehicle_view import VehicleView
 
 UNSUPPORTED_TEXT = ("Missions are not supported: fly GUIDED targets "
                     "(DO_REPOSITION, SET_POSITION_TARGET_LOCAL_NED)")
@@ -38,7 +36,7 @@ class MissionProtocol:
     counts it when it is not).
     """
 
-    def __init__(self, vehicle: Vehicle, for_me: Callable[[int, int], bool]) -> None:
+    def __init__(self, vehicle: VehicleView, for_me: Callable[[int, int], bool]) -> None:
         self.v = vehicle
         self._for_me = for_me
 

@@ -11,13 +11,11 @@ them per message.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from common.mavlink import ml
 from common.mavlink.protocol import CopterMode
-
-if TYPE_CHECKING:
-    from sim.vehicle.mavlink_vehicle import Vehicle
+from sim.vehicle.vehicle_view import VehicleView
 
 HEARTBEAT = ml.MAVLINK_MSG_ID_HEARTBEAT
 SYS_STATUS = ml.MAVLINK_MSG_ID_SYS_STATUS
@@ -78,7 +76,7 @@ def _deg_e7(deg: float) -> int:
     return round(deg * 1e7)
 
 
-def vehicle_params(vehicle: Vehicle) -> list[tuple[str, float]]:
+def vehicle_params(vehicle: VehicleView) -> list[tuple[str, float]]:
     """The (read-only) parameters PARAM_REQUEST_LIST reports, ArduPilot names where they
     exist (speeds in cm/s as ArduPilot has them), ``TDE_*`` for the simulator's own."""
     c = vehicle.config
@@ -105,7 +103,7 @@ def vehicle_params(vehicle: Vehicle) -> list[tuple[str, float]]:
 class Telemetry:
     """Message builders and the per-message stream schedule of one vehicle."""
 
-    def __init__(self, vehicle: Vehicle) -> None:
+    def __init__(self, vehicle: VehicleView) -> None:
         self.vehicle = vehicle
         cfg = vehicle.config
         slow, fast = cfg.interval_steps(cfg.heartbeat_hz), cfg.interval_steps(cfg.telemetry_hz)
