@@ -41,8 +41,8 @@ def add_arguments(e: argparse.ArgumentParser) -> None:
 
 
 def run_link_budget_cmd(args: argparse.Namespace) -> int:
-    from sim.cli import resolve_mission
     from sim.link_budget import LinkSetup, run_link_budget, write_outputs
+    from sim.mission_args import resolve_mission
 
     grid, params = resolve_mission(args)
     setup = LinkSetup(None, round_s=args.round_s, deadline_s=args.deadline_s,
