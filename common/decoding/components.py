@@ -40,70 +40,122 @@ class Problem:
     cgid: np.ndarray  # (C,) table row (compressed cell) of each cone
 
 
+@dataclass(frozen=True, eq=False)
+class _Entries:
+    """The table's entries (one per member of a compressed cell) seen from the free cells,
+    the cells the deductions left unfixed: their variables are numbered in cell order."""
+
+    gid: np.ndarray  # table row (compressed cell) of each entry
+    free: np.ndarray  # the entry's cell is free
+    var: np.ndarray  # the entry's variable (-1 for a fixed cell)
+    n_var: int
+    nfree: np.ndarray  # (G,) free members of each compressed cell (float counts)
+
+    @classmethod
+    def of(cls, tab: Table, cl: np.ndarray, val: np.ndarray) -> _Entries:
+        fv = np.isnan(val)
+        nv = int(fv.sum())
+        vidx = np.full(val.size, -1)
+        vidx[fv] = np.arange(nv)
+        free_e = fv[cl]
+        nfree = np.bincount(tab.gid, weights=free_e, minlength=tab.n_groups)
+        return cls(tab.gid, free_e, vidx[cl], nv, nfree)
+
+
 def assemble(
     tab: Table, cl: np.ndarray, val: np.ndarray, ids: np.ndarray, messages: list[str]
 ) -> Problem:
     """Mean rows ``o_i - tol <= A_i x <= o_i + tol`` for compressed cells with two or more
-    free cells, box bounds from those with one, a cone per compressed cell of size > 1."""
+    free cells, box bounds from those with one, a cone per compressed cell of size > 1
+    (Eq. (constraints_abstraction) on the free cells; map values in [0, 1])."""
     G = tab.n_groups
-    gid = tab.gid
-    fv = np.isnan(val)
-    nv = int(fv.sum())
-    vidx = np.full(val.size, -1)
-    vidx[fv] = np.arange(nv)
-    free_e, ev = fv[cl], vidx[cl]
-    nfree = np.bincount(gid, weights=free_e, minlength=G)
-    sfix = np.bincount(gid, weights=np.where(free_e, 0.0, val[cl]), minlength=G)
-    rem = nfree > 0
+    en = _Entries.of(tab, cl, val)
+    gid = en.gid
+    sfix = np.bincount(gid, weights=np.where(en.free, 0.0, val[cl]), minlength=G)
+    rem = en.nfree > 0
     lo_g = tab.mean - tab.mean_tol - sfix / tab.size
     hi_g = tab.mean + tab.mean_tol - sfix / tab.size
-    lo, hi = np.zeros(nv), np.ones(nv)
-    e = free_e & (rem & (nfree == 1) & (tab.mean_tol > 0))[gid]
-    np.maximum.at(lo, ev[e], tab.size[gid[e]] * lo_g[gid[e]])
-    np.minimum.at(hi, ev[e], tab.size[gid[e]] * hi_g[gid[e]])
-    if np.any(lo - hi > INFEAS_TOL):
-        j = int(np.argmax(lo - hi))
-        messages.append(
-            f"cell {int(ids[fv][j])}: the means bound it to the empty interval "
-            f"[{lo[j]:.6g}, {hi[j]:.6g}]"
-        )
-    lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
-    rows = np.flatnonzero(rem & (nfree >= 2))
-    e = free_e & _member(rows, G)[gid]
-    rrow = _renumber(rows, G)[gid[e]]
-    Gm = sp.csr_matrix((1.0 / tab.size[gid[e]], (rrow, ev[e])), shape=(rows.size, nv))
+    free_cells = ids[np.isnan(val)]
+    lo, hi = _one_free_box(tab, en, rem, lo_g, hi_g, free_cells, messages)
+    rows = np.flatnonzero(rem & (en.nfree >= 2))
+    Gm, rrow = _mean_rows(tab, en, rows)
     cones = np.flatnonzero(rem & ~np.isnan(tab.var) & (tab.size > 1))
     ec = _member(cones, G)[gid]
-    cone = _renumber(cones, G)[gid[ec]]
     radius = np.sqrt(tab.size * (tab.var + tab.var_tol))
     bp = BallProjection(
-        c=np.full(nv, 0.5),
+        c=np.full(en.n_var, 0.5),
         lo=lo,
         hi=hi,
         G=Gm,
         l=lo_g[rows],
         u=hi_g[rows],
-        cone=cone,
-        var=ev[ec],
-        val=np.where(free_e[ec], 0.0, val[cl[ec]]),
+        cone=_renumber(cones, G)[gid[ec]],
+        var=en.var[ec],
+        val=np.where(en.free[ec], 0.0, val[cl[ec]]),
         centre=np.where(tab.mean_tol == 0.0, tab.mean, np.nan)[cones],
         radius=radius[cones],
-        **_implied_box(tab, gid[ec], ev[ec], nfree, radius, nv),
+        **_implied_box(tab, gid[ec], en.var[ec], en.nfree, radius, en.n_var),
     )
-    # components: a bipartite graph of the variables and the compressed cells left
+    vcomp, rcomp, ccomp, n_comp = _components(en, rem, rows, rrow, bp)
+    return Problem(bp, free_cells, vcomp, rcomp, ccomp, n_comp, cones)
+
+
+def _one_free_box(
+    tab: Table,
+    en: _Entries,
+    rem: np.ndarray,
+    lo_g: np.ndarray,
+    hi_g: np.ndarray,
+    free_cells: np.ndarray,
+    messages: list[str],
+) -> tuple[np.ndarray, np.ndarray]:
+    """The box ``lo <= x <= hi`` of the free cells: ``[0, 1]``, narrowed by the mean row of
+    every quantised compressed cell with one free member left (``N_i lo_g <= x_j <= N_i
+    hi_g``, ``lo_g``, ``hi_g`` the row's bounds less the fixed members' share). An empty
+    interval beyond ``INFEAS_TOL`` is named in ``messages``; the bounds come back ordered."""
+    gid = en.gid
+    lo, hi = np.zeros(en.n_var), np.ones(en.n_var)
+    e = en.free & (rem & (en.nfree == 1) & (tab.mean_tol > 0))[gid]
+    np.maximum.at(lo, en.var[e], tab.size[gid[e]] * lo_g[gid[e]])
+    np.minimum.at(hi, en.var[e], tab.size[gid[e]] * hi_g[gid[e]])
+    if np.any(lo - hi > INFEAS_TOL):
+        j = int(np.argmax(lo - hi))
+        messages.append(
+            f"cell {int(free_cells[j])}: the means bound it to the empty interval "
+            f"[{lo[j]:.6g}, {hi[j]:.6g}]"
+        )
+    return np.minimum(lo, hi), np.maximum(lo, hi)
+
+
+def _mean_rows(tab: Table, en: _Entries, rows: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+    """``A_i x`` of the compressed cells ``rows`` on the free cells (coefficients ``1/N_i``),
+    and the row of each of their free entries."""
+    G = tab.n_groups
+    e = en.free & _member(rows, G)[en.gid]
+    rrow = _renumber(rows, G)[en.gid[e]]
+    Gm = sp.csr_matrix((1.0 / tab.size[en.gid[e]], (rrow, en.var[e])), shape=(rows.size, en.n_var))
+    return Gm, rrow
+
+
+def _components(
+    en: _Entries, rem: np.ndarray, rows: np.ndarray, rrow: np.ndarray, bp: BallProjection
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The component of every variable, mean row and cone: the connected components of
+    the bipartite graph of the variables and the compressed cells left (``rem``)."""
+    G, nv, gid = rem.size, en.n_var, en.gid
     remg = np.flatnonzero(rem)
-    e = free_e & rem[gid]
-    a, b = ev[e], nv + _renumber(remg, G)[gid[e]]
+    e = en.free & rem[gid]
+    a, b = en.var[e], nv + _renumber(remg, G)[gid[e]]
     n_nodes = nv + remg.size
     graph = sp.csr_matrix((np.ones(a.size), (a, b)), shape=(n_nodes, n_nodes))
     n_comp, label = connected_components(graph, directed=False)
     vcomp = label[:nv]
     rcomp = np.zeros(rows.size, dtype=np.int64)
-    rcomp[rrow] = vcomp[ev[e & _member(rows, G)[gid]]]
-    ccomp = np.zeros(cones.size, dtype=np.int64)
+    rcomp[rrow] = vcomp[en.var[e & _member(rows, G)[gid]]]
+    ccomp = np.zeros(bp.radius.size, dtype=np.int64)
     live = bp.var >= 0
-    ccomp[cone[live]] = vcomp[bp.var[live]]
-    return Problem(bp, ids[fv], vcomp, rcomp, ccomp, int(n_comp), cones)
+    ccomp[bp.cone[live]] = vcomp[bp.var[live]]
+    return vcomp, rcomp, ccomp, int(n_comp)
 
 
 def _implied_box(

@@ -218,10 +218,42 @@ def solve_table(
 ) -> tuple[DecodeResult, Warm]:
     """Steps 1-5 of :func:`decode` on ``tab`` with the exact observations ``exact``; the
     result and what it learnt (``cache``: component solutions by content key)."""
+    messages: list[str] = []
+    xhat = _prior(exact, messages)
+    if tab.n_groups == 0:
+        return _unconstrained(xhat, exact, messages)
+    tab, p, ids, val = _reduce(tab, exact, messages)
+    worst = DecodeStatus.INFEASIBLE if messages else DecodeStatus.OPTIMAL
+    xhat[ids] = np.where(np.isnan(val), 0.5, val)
+    x, status, tally = _solve_cached(p, cache, warm, messages)
+    xhat[p.vcell] = x
+    for st in set(status):
+        worst = max(worst, st, key=STATUS_RANK.__getitem__)
+    active = _active_cones(p, x, tab.n_groups)
+    result = DecodeResult(
+        xhat,
+        worst,
+        p.n_comp,
+        tally.calls,
+        tally.fast,
+        tuple(messages),
+        n_newton=tally.newton,
+        n_cached=tally.cached,
+    )
+    fixed = exact.copy()
+    fixed[ids] = val
+    comp = np.full(exact.size, -1)
+    comp[p.vcell] = p.vcomp
+    return result, Warm(xhat, active, fixed, comp, tuple(status), bool(messages))
+
+
+def _prior(exact: np.ndarray, messages: list[str]) -> np.ndarray:
+    """Step 1's estimate before any abstraction: 1/2, the exact observations clipped to
+    [0, 1]. Observations outside [0, 1] by more than ``INFEAS_TOL`` are named in
+    ``messages``; an infinite one raises :class:`DecodeError`."""
     xhat = np.full(exact.size, 0.5)
     seen = ~np.isnan(exact)
     xhat[seen] = np.clip(exact[seen], 0.0, 1.0)
-    messages: list[str] = []
     if np.any(np.isinf(exact)):
         raise DecodeError("exact observations must be finite (NaN marks unobserved cells)")
     out = seen & ((exact < -INFEAS_TOL) | (exact > 1.0 + INFEAS_TOL))
@@ -230,23 +262,44 @@ def solve_table(
             f"{int(out.sum())} exact observation(s) outside [0, 1], e.g. cell "
             f"{int(np.flatnonzero(out)[0])}"
         )
-    if tab.n_groups == 0 and not messages:
+    return xhat
+
+
+def _unconstrained(
+    xhat: np.ndarray, exact: np.ndarray, messages: list[str]
+) -> tuple[DecodeResult, Warm]:
+    """The decode of the exact observations alone (no abstraction): ``xhat`` itself,
+    infeasible when ``messages`` names an observation outside [0, 1]."""
+    if not messages:
         return DecodeResult(xhat, DecodeStatus.OPTIMAL, 0, 0, 0), Warm(
             xhat, np.zeros(0, bool), exact.copy(), np.full(exact.size, -1), (), False
         )
-    if tab.n_groups == 0:
-        return DecodeResult(xhat, DecodeStatus.INFEASIBLE, 0, 0, 0, tuple(messages)), Warm(
-            xhat, np.zeros(0, bool), exact.copy(), np.full(exact.size, -1), (), True
-        )
+    return DecodeResult(xhat, DecodeStatus.INFEASIBLE, 0, 0, 0, tuple(messages)), Warm(
+        xhat, np.zeros(0, bool), exact.copy(), np.full(exact.size, -1), (), True
+    )
+
+
+def _reduce(
+    tab: Table, exact: np.ndarray, messages: list[str]
+) -> tuple[Table, Problem, np.ndarray, np.ndarray]:
+    """Steps 1-3: duplicates dropped, the exact deductions to a fixpoint, the QP left.
+    Returns the table without duplicates, the QP, the cells the table names (``ids``)
+    and their values (NaN where still free)."""
     tab = drop_duplicates(tab)
     ids, cl = np.unique(tab.cells, return_inverse=True)
     val = exact[ids].copy()
     deduce(tab, cl, val, ids, messages)
     verify_fixed(tab, cl, val, messages)
-    p = assemble(tab, cl, val, ids, messages)
+    return tab, assemble(tab, cl, val, ids, messages), ids, val
+
+
+def _solve_cached(
+    p: Problem, cache: dict[bytes, tuple] | None, warm: Warm | None, messages: list[str]
+) -> tuple[np.ndarray, list[DecodeStatus], _Tally]:
+    """Steps 4-5 on every component of ``p``, those found in ``cache`` (by content key)
+    taken from it and the others stored in it. Returns the value of every variable, each
+    component's status and the tally of how they were found."""
     status = [DecodeStatus.OPTIMAL] * p.n_comp
-    worst = DecodeStatus.INFEASIBLE if messages else DecodeStatus.OPTIMAL
-    xhat[ids] = np.where(np.isnan(val), 0.5, val)
     x = np.full(p.bp.n, 0.5)
     todo = np.ones(p.n_comp, dtype=bool)
     tally = _Tally()
@@ -265,28 +318,17 @@ def solve_table(
                 cache.clear()
             for k in np.flatnonzero(todo):
                 cache[keys[k]] = (x[span[k]].copy(), status[k])
-    xhat[p.vcell] = x
-    for st in set(status):
-        worst = max(worst, st, key=STATUS_RANK.__getitem__)
+    return x, status, tally
+
+
+def _active_cones(p: Problem, x: np.ndarray, n_groups: int) -> np.ndarray:
+    """By table row: the variance cones that hold with equality at ``x`` (to 1e-7 value
+    units), the seed of a later decode's cone generation (:class:`Warm`)."""
     v = p.bp.cone_vectors(x)
     nv = np.sqrt(np.bincount(p.bp.cone, weights=v * v, minlength=p.cgid.size))
-    active = np.zeros(tab.n_groups, dtype=bool)
+    active = np.zeros(n_groups, dtype=bool)
     active[p.cgid[nv >= p.bp.radius - 1e-7]] = True
-    result = DecodeResult(
-        xhat,
-        worst,
-        p.n_comp,
-        tally.calls,
-        tally.fast,
-        tuple(messages),
-        n_newton=tally.newton,
-        n_cached=tally.cached,
-    )
-    fixed = exact.copy()
-    fixed[ids] = val
-    comp = np.full(exact.size, -1)
-    comp[p.vcell] = p.vcomp
-    return result, Warm(xhat, active, fixed, comp, tuple(status), bool(messages))
+    return active
 
 
 def decode(cs: ConstraintSet) -> DecodeResult:

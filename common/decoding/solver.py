@@ -149,22 +149,8 @@ def solve_conic(
     ``P`` must be symmetric positive semidefinite (only its upper triangle is passed).
     ``settings`` overrides Clarabel's defaults by name (``verbose`` is off by default).
     """
-    n = int(np.shape(q)[0])
-    m = int(np.shape(b)[0])
-    cone_rows = n_zero + n_nonneg + int(sum(soc_sizes))
-    if P.shape != (n, n) or A.shape != (m, n) or cone_rows != m:
-        raise SolverError(
-            f"inconsistent conic problem: P {P.shape}, q ({n},), A {A.shape}, b ({m},), "
-            f"cones cover {cone_rows} rows"
-        )
-    if any(s < 1 for s in soc_sizes):
-        raise SolverError("second-order cones need at least one row")
-    cones: list[object] = []
-    if n_zero:
-        cones.append(clarabel.ZeroConeT(int(n_zero)))
-    if n_nonneg:
-        cones.append(clarabel.NonnegativeConeT(int(n_nonneg)))
-    cones.extend(clarabel.SecondOrderConeT(int(s)) for s in soc_sizes)
+    _check_problem(P, q, A, b, n_zero=n_zero, n_nonneg=n_nonneg, soc_sizes=soc_sizes)
+    cones = _cones(n_zero, n_nonneg, soc_sizes)
     opts = _settings(settings)
     try:
         data = (
@@ -180,14 +166,7 @@ def solve_conic(
     except BaseException as e:  # Clarabel's Rust panics arrive as BaseException
         raise SolverError(f"Clarabel rejected the problem: {e}") from e
     elapsed = time.perf_counter() - t0
-    for clock in _CLOCKS.get():
-        clock.calls += 1
-        clock.iterations += int(sol.iterations)
-        clock.clarabel_s += elapsed
-        clock.solve_s += float(sol.solve_time)
-        if clock.problems is not None:
-            clock.problems.append(ConicProblem(P, q, A, b, int(n_zero), int(n_nonneg),
-                                               tuple(int(k) for k in soc_sizes)))
+    _count(sol, elapsed, (P, q, A, b, n_zero, n_nonneg, soc_sizes))
     status = map_status(sol.status)
     return ConicSolution(
         x=np.asarray(sol.x, dtype=np.float64),
@@ -196,6 +175,55 @@ def solve_conic(
         solve_time=float(sol.solve_time),
         z=np.asarray(sol.z, dtype=np.float64),
     )
+
+
+def _check_problem(
+    P: sp.spmatrix,
+    q: np.ndarray,
+    A: sp.spmatrix,
+    b: np.ndarray,
+    *,
+    n_zero: int,
+    n_nonneg: int,
+    soc_sizes: Sequence[int],
+) -> None:
+    """:class:`SolverError` unless the shapes agree and the cones cover the rows of ``A``."""
+    n = int(np.shape(q)[0])
+    m = int(np.shape(b)[0])
+    cone_rows = n_zero + n_nonneg + int(sum(soc_sizes))
+    if P.shape != (n, n) or A.shape != (m, n) or cone_rows != m:
+        raise SolverError(
+            f"inconsistent conic problem: P {P.shape}, q ({n},), A {A.shape}, b ({m},), "
+            f"cones cover {cone_rows} rows"
+        )
+    if any(s < 1 for s in soc_sizes):
+        raise SolverError("second-order cones need at least one row")
+
+
+def _cones(n_zero: int, n_nonneg: int, soc_sizes: Sequence[int]) -> list[object]:
+    """Clarabel's cone list in the order of the module docstring (empty cones left out)."""
+    cones: list[object] = []
+    if n_zero:
+        cones.append(clarabel.ZeroConeT(int(n_zero)))
+    if n_nonneg:
+        cones.append(clarabel.NonnegativeConeT(int(n_nonneg)))
+    cones.extend(clarabel.SecondOrderConeT(int(s)) for s in soc_sizes)
+    return cones
+
+
+def _count(sol: object, elapsed: float, args: tuple) -> None:
+    """Add one solve (``elapsed`` wall seconds in Clarabel) to every active
+    :class:`SolverClock`, and the problem (``args``: :func:`solve_conic`'s ``P, q, A, b,
+    n_zero, n_nonneg, soc_sizes``) to those that record."""
+    P, q, A, b, n_zero, n_nonneg, soc_sizes = args
+    for clock in _CLOCKS.get():
+        clock.calls += 1
+        clock.iterations += int(sol.iterations)
+        clock.clarabel_s += elapsed
+        clock.solve_s += float(sol.solve_time)
+        if clock.problems is not None:
+            clock.problems.append(ConicProblem(P, q, A, b, int(n_zero), int(n_nonneg),
+                                               tuple(int(k) for k in soc_sizes)))
 
 
 def upper_csc(P: sp.spmatrix) -> sp.csc_matrix:
