@@ -20,7 +20,7 @@ import numpy as np
 from scipy import ndimage
 
 from common.grid import Cell, GridMap, MapError
-from common.ros_map import ROS_MODES, _read_text, check_map_file, load_ros_map, parse_pgm
+from common.ros_map import ROS_MODES, check_map_file, load_ros_map, parse_pgm, read_map_text
 
 _MOVINGAI_FREE = ".GS"
 _MOVINGAI_BLOCKED = "@OTW"
@@ -68,7 +68,7 @@ def load_movingai_map(path: str | Path) -> GridMap:
     ``. G S`` are free (0.0), ``@ O T W`` blocked (1.0); any other character is a MapError.
     """
     path = Path(path)
-    lines = _read_text(path, "Moving AI map").splitlines()
+    lines = read_map_text(path, "Moving AI map").splitlines()
     if len(lines) < 4:
         raise MapError(f"{path}: Moving AI header needs 4 lines (type, height, width, map), "
                        f"file has {len(lines)}")

@@ -51,7 +51,9 @@ def _read_bytes(path: Path, what: str) -> bytes:
         raise MapError(f"{path}: cannot read {what}: {e.strerror or e}") from None
 
 
-def _read_text(path: Path, what: str, encoding: str = "ascii") -> str:
+def read_map_text(path: Path, what: str, encoding: str = "ascii") -> str:
+    """The text of map file ``path`` (checked by :func:`check_map_file`); MapError naming
+    ``what`` if it cannot be read or is not ``encoding`` text."""
     data = _read_bytes(path, what)
     try:
         return data.decode(encoding)
@@ -73,7 +75,7 @@ def load_ros_map(yaml_path: str | Path, *, unknown: float = 0.5) -> GridMap:
     if isinstance(unknown, bool) or not isinstance(unknown, int | float) or not 0 <= unknown <= 1:
         raise MapError(f"{yaml_path}: the unknown-cell value must be a number in [0, 1], "
                        f"got {unknown!r}")
-    text = _read_text(yaml_path, "map YAML", "utf-8")
+    text = read_map_text(yaml_path, "map YAML", "utf-8")
     cfg = _ros_config(_parse_flat_yaml(text, yaml_path), yaml_path)
     image_path = yaml_path.parent / cfg["image"]
     try:

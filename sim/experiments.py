@@ -147,7 +147,7 @@ def run_scenario(
         for v in scenario.variants:
             tasks.extend((v, d, i, starts, None, diagnoses is not None) for d in v.directions)
     raw = _map(tasks, grid, params, workers, progress, on_run, diagnoses)
-    rows = _merge_directions(raw, scenario, sims)
+    rows = merge_directions(raw, scenario, sims)
     return rows, summarise(rows, scenario, c_max, uninformed.reached_goal, c_opt=c_opt)
 
 
@@ -177,7 +177,7 @@ def _run_pairs(scenario: Scenario, grid: GridMap, params: Params, *, sims: int, 
     if bad:
         raise UserError(f"C_max, the Uninformed cost, is 0 in episodes {bad}: r_cost "
                         "(Eq. time_ratio) is undefined there (a = 0 on cells of value 0?)")
-    rows = _merge_directions([r for r in raw if r["method"] != UNINFORMED.label],
+    rows = merge_directions([r for r in raw if r["method"] != UNINFORMED.label],
                              scenario, sims)
     for row in rows:
         u = base[row["sim"]]
@@ -233,7 +233,7 @@ def _take_diagnosis(row: dict, diagnoses: list[dict] | None) -> dict:
     return row
 
 
-def _merge_directions(raw: list[dict], scenario: Scenario, sims: int) -> list[dict]:
+def merge_directions(raw: list[dict], scenario: Scenario, sims: int) -> list[dict]:
     """One row per (variant, episode); two-direction variants are averaged (AS, FI)."""
     by_key: dict[tuple[str, int], list[dict]] = {}
     for row in raw:

@@ -18,7 +18,7 @@ from actor import planner as pl
 from bench.scale import Config, measure, setup, timed_rounds
 from common.decoding import IncrementalDecoder
 from common.uncertainty import bound_from_interval, observe, tighten
-from common.weights import _check_path, nearest_node_pairs, path_weights
+from common.weights import nearest_node_pairs, path_weights
 from sim.episode import run_episode
 
 TINY = (Config("24x24", 24, 2), Config("32x32", 32, 2, ell=1))
@@ -68,7 +68,7 @@ def test_json_output_has_every_field_per_configuration(monkeypatch, capsys):
 
 def _reference_weights(path, shape, v):
     """Eq. (path_weights) by the direct minimum over every (cell, node) pair."""
-    nodes = _check_path(path, shape)
+    nodes = np.asarray(path, dtype=np.int64).reshape(-1, 2)  # the valid paths made below
     if len(nodes) == 0:
         return np.zeros(shape)
     d2, k = nearest_node_pairs(nodes, shape)

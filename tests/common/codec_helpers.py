@@ -13,7 +13,9 @@ FMT_NO_VAR = PayloadFormat(transmit_variance=False)
 MAP = (64, 64)
 
 
-def _msg(theta: int, mean, variance, *, sensor_id=1, t=7, position=(10, 20)) -> SensorMessage:
+def make_message(theta: int, mean, variance, *, sensor_id=1, t=7, position=(10, 20)
+                 ) -> SensorMessage:
+    """A SensorMessage of template ``theta`` (Sensor 1, round 7, at (10, 20) by default)."""
     return SensorMessage(sensor_id, t, position, theta, np.asarray(mean), variance)
 
 
@@ -27,6 +29,8 @@ FORMATS = [
 ]
 
 
-def _valid(theta: int = 3, fmt: PayloadFormat = FMT) -> bytes:
+def valid_payload(theta: int = 3, fmt: PayloadFormat = FMT) -> bytes:
+    """The encoded bytes of a well-formed message of template ``theta`` in format ``fmt``."""
     k = CB.template(theta).k
-    return encode_message(_msg(theta, np.linspace(0, 1, k), np.linspace(0, 0.25, k)), CB, fmt)
+    msg = make_message(theta, np.linspace(0, 1, k), np.linspace(0, 0.25, k))
+    return encode_message(msg, CB, fmt)

@@ -25,7 +25,15 @@ from common.codec import (
 from common.compression import compress, place
 from common.constraints import Abstraction
 from common.params import Params
-from tests.common.codec_helpers import CB, FMT, FMT_NO_VAR, FORMATS, MAP, _msg, _valid
+from tests.common.codec_helpers import (
+    CB,
+    FMT,
+    FMT_NO_VAR,
+    FORMATS,
+    MAP,
+    make_message,
+    valid_payload,
+)
 
 
 def _bits(data: bytes) -> str:
@@ -59,7 +67,7 @@ def test_body_bits_follow_the_params(transmit_variance):
 @pytest.mark.parametrize("theta", range(1, 11))
 def test_payload_length_is_header_plus_body_bytes(fmt, theta):
     t = CB.template(theta)
-    data = encode_message(_msg(theta, np.full(t.k, 0.3), np.full(t.k, 0.01)), CB, fmt)
+    data = encode_message(make_message(theta, np.full(t.k, 0.3), np.full(t.k, 0.01)), CB, fmt)
     assert len(data) == HEADER_BYTES + math.ceil(fmt.body_bits(t.k) / 8) == fmt.payload_bytes(t.k)
 
 
@@ -91,7 +99,7 @@ def test_bad_formats(kwargs):
 
 def test_hand_built_payload_bit_by_bit():
     # theta = 10 (whole mean, k = 1), o = 1/3 -> code 1365 = 0x555, V = 1/4 -> code 4095 = 0xFFF
-    msg = _msg(10, [1 / 3], np.array([0.25]), sensor_id=3, t=258, position=(5, 300))
+    msg = make_message(10, [1 / 3], np.array([0.25]), sensor_id=3, t=258, position=(5, 300))
     data = encode_message(msg, CB, FMT)
     header = bytes([FORMAT_VERSION, 3, 0x01, 0x02, 0x00, 0x05, 0x01, 0x2C])
     # body bits: 1001 (theta-1 = 9) | 0101 0101 0101 | 1111 1111 1111 | 0000 padding
@@ -104,7 +112,7 @@ def test_hand_built_payload_bit_by_bit():
 
 def test_hand_built_rows_without_variance_has_no_padding():
     means = np.array([0, 1, 0.5, 0.25, 1 / 4095, 4094 / 4095, 0.1])
-    data = encode_message(_msg(8, means, None), CB, FMT_NO_VAR)
+    data = encode_message(make_message(8, means, None), CB, FMT_NO_VAR)
     assert len(data) == HEADER_BYTES + 11  # 4 + 7 * 12 = 88 bits, a whole number of bytes
     # 0.5 * 4095 = 2047.5 -> 2048 (ties to even); 0.1 * 4095 = 409.5 -> 410
     codes = [0, 4095, 2048, 1024, 1, 4094, 410]
@@ -120,7 +128,8 @@ def test_hand_built_odd_widths_custom_format():
         )
     )
     fmt = PayloadFormat(n_m=6, n_a=2)
-    data = encode_message(_msg(2, [3 / 7, 1.0], np.array([0.25, 0.0]), position=(1, 1)), cb, fmt)
+    msg = make_message(2, [3 / 7, 1.0], np.array([0.25, 0.0]), position=(1, 1))
+    data = encode_message(msg, cb, fmt)
     # 01 | 011 111 | 111 000 | 00 padding
     assert data[HEADER_BYTES:] == bytes([0b0101_1111, 0b1110_0000])
     back = decode_message(data, cb, fmt, (3, 3))
@@ -164,14 +173,14 @@ def test_round_trip_of_a_compressed_map_window():
         t = CB.template(theta)
         o, V = compress(world[27:34, 9:16], t)
         back = decode_message(
-            encode_message(_msg(theta, o, V, position=center), CB, FMT), CB, FMT, MAP
+            encode_message(make_message(theta, o, V, position=center), CB, FMT), CB, FMT, MAP
         )
         assert np.max(np.abs(back.mean - o)) <= FMT.mean_quantiser.tolerance
         assert np.max(np.abs(back.variance - V)) <= FMT.var_quantiser.tolerance
 
 
 def test_out_of_range_values_are_clamped():
-    data = encode_message(_msg(10, [1.5], np.array([-0.1])), CB, FMT)
+    data = encode_message(make_message(10, [1.5], np.array([-0.1])), CB, FMT)
     back = decode_message(data, CB, FMT, MAP)
     assert back.mean[0] == 1.0 and back.variance[0] == 0.0
 
@@ -182,18 +191,18 @@ def test_out_of_range_values_are_clamped():
 @pytest.mark.parametrize(
     ("msg", "fault"),
     [
-        (_msg(11, [0.5], np.array([0.0])), "theta=11"),
-        (_msg(0, [0.5], np.array([0.0])), "theta=0"),
-        (_msg(10, [0.5, 0.5], np.array([0.0])), r"mean must have shape \(1,\)"),
-        (_msg(10, [0.5], None), "variance is None"),
-        (_msg(10, [0.5], np.array([0.0, 0.1])), "variance must have shape"),
-        (_msg(10, [np.nan], np.array([0.0])), "NaN"),
-        (_msg(10, [0.5], np.array([0.0]), sensor_id=256), "sensor_id"),
-        (_msg(10, [0.5], np.array([0.0]), t=65536), "t must be"),
-        (_msg(10, [0.5], np.array([0.0]), t=-1), "t must be"),
-        (_msg(10, [0.5], np.array([0.0]), position=(-1, 3)), "position row"),
-        (_msg(10, [0.5], np.array([0.0]), position=(3, 1.5)), "position col"),
-        (_msg(10, [0.5], np.array([0.0]), position=(3,)), "position must be"),
+        (make_message(11, [0.5], np.array([0.0])), "theta=11"),
+        (make_message(0, [0.5], np.array([0.0])), "theta=0"),
+        (make_message(10, [0.5, 0.5], np.array([0.0])), r"mean must have shape \(1,\)"),
+        (make_message(10, [0.5], None), "variance is None"),
+        (make_message(10, [0.5], np.array([0.0, 0.1])), "variance must have shape"),
+        (make_message(10, [np.nan], np.array([0.0])), "NaN"),
+        (make_message(10, [0.5], np.array([0.0]), sensor_id=256), "sensor_id"),
+        (make_message(10, [0.5], np.array([0.0]), t=65536), "t must be"),
+        (make_message(10, [0.5], np.array([0.0]), t=-1), "t must be"),
+        (make_message(10, [0.5], np.array([0.0]), position=(-1, 3)), "position row"),
+        (make_message(10, [0.5], np.array([0.0]), position=(3, 1.5)), "position col"),
+        (make_message(10, [0.5], np.array([0.0]), position=(3,)), "position must be"),
     ],
 )
 def test_encode_errors_name_the_field(msg, fault):
@@ -202,8 +211,8 @@ def test_encode_errors_name_the_field(msg, fault):
 
 
 def test_variance_ignored_when_not_transmitted():
-    a = encode_message(_msg(10, [0.5], np.array([0.1])), CB, FMT_NO_VAR)
-    b = encode_message(_msg(10, [0.5], None), CB, FMT_NO_VAR)
+    a = encode_message(make_message(10, [0.5], np.array([0.1])), CB, FMT_NO_VAR)
+    b = encode_message(make_message(10, [0.5], None), CB, FMT_NO_VAR)
     assert a == b and len(a) == HEADER_BYTES + 2  # 4 + 12 bits
 
 
@@ -212,9 +221,9 @@ def test_codebook_too_big_for_n_a():
     with pytest.raises(CodebookError, match="n_a = 3 bits address only 8"):
         fmt.check_codebook(CB)
     with pytest.raises(CodebookError):
-        encode_message(_msg(1, np.zeros(49), np.zeros(49)), CB, fmt)
+        encode_message(make_message(1, np.zeros(49), np.zeros(49)), CB, fmt)
     with pytest.raises(CodebookError):
-        decode_message(_valid(), CB, fmt, MAP)
+        decode_message(valid_payload(), CB, fmt, MAP)
     PayloadFormat(n_a=4).check_codebook(CB)  # 16 addresses: fine
 
 
@@ -223,7 +232,7 @@ def test_codebook_too_big_for_n_a():
 
 @pytest.mark.parametrize("theta", [1, 3, 8])
 def test_to_abstraction_places_the_template(theta):
-    back = decode_message(_valid(theta), CB, FMT, MAP)
+    back = decode_message(valid_payload(theta), CB, FMT, MAP)
     ab = to_abstraction(back, CB, FMT, MAP)
     assert isinstance(ab, Abstraction)
     cells, group = place(CB.template(theta), back.position, MAP)
@@ -238,7 +247,7 @@ def test_to_abstraction_places_the_template(theta):
 
 
 def test_to_abstraction_exact_and_without_variance():
-    msg = _msg(8, np.full(7, 0.5), np.full(7, 0.01))
+    msg = make_message(8, np.full(7, 0.5), np.full(7, 0.01))
     exact = to_abstraction(msg, CB, FMT, MAP, quantised=False)
     assert exact.mean_tol == 0.0 and exact.var_tol == 0.0
     no_var = to_abstraction(msg, CB, FMT_NO_VAR, MAP)
@@ -249,10 +258,10 @@ def test_to_abstraction_exact_and_without_variance():
 @pytest.mark.parametrize(
     ("msg", "fault"),
     [
-        (_msg(12, [0.5], np.array([0.0])), "not in the codebook"),
-        (_msg(10, [0.5], np.array([0.0]), position=(1, 1)), "does not fit"),
-        (_msg(10, [0.5, 0.5], np.array([0.0])), "mean has shape"),
-        (_msg(10, [0.5], np.array([0.0, 0.0])), "variance has shape"),
+        (make_message(12, [0.5], np.array([0.0])), "not in the codebook"),
+        (make_message(10, [0.5], np.array([0.0]), position=(1, 1)), "does not fit"),
+        (make_message(10, [0.5, 0.5], np.array([0.0])), "mean has shape"),
+        (make_message(10, [0.5], np.array([0.0, 0.0])), "variance has shape"),
     ],
 )
 def test_to_abstraction_errors(msg, fault):

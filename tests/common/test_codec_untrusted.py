@@ -19,14 +19,14 @@ from common.codec import (
     decode_message,
     encode_message,
 )
-from tests.common.codec_helpers import CB, FMT, FORMATS, MAP, _msg, _valid
+from tests.common.codec_helpers import CB, FMT, FORMATS, MAP, make_message, valid_payload
 
 # -- decoding bad bytes ---------------------------------------------------------------
 
 
 @pytest.mark.parametrize("theta", [1, 10])
 def test_every_truncation_is_rejected(theta):
-    data = _valid(theta)
+    data = valid_payload(theta)
     for n in range(len(data)):
         with pytest.raises(CodecError, match="truncated"):
             decode_message(data[:n], CB, FMT, MAP)
@@ -35,11 +35,11 @@ def test_every_truncation_is_rejected(theta):
 @pytest.mark.parametrize("extra", [b"\x00", b"\x01", b"\x00" * 20])
 def test_extra_bytes_are_rejected(extra):
     with pytest.raises(CodecError, match="too long"):
-        decode_message(_valid() + extra, CB, FMT, MAP)
+        decode_message(valid_payload() + extra, CB, FMT, MAP)
 
 
 def test_non_zero_padding_is_rejected():
-    data = _valid(10)  # 28 body bits: the last 4 bits are padding
+    data = valid_payload(10)  # 28 body bits: the last 4 bits are padding
     for bit in range(4):
         bad = data[:-1] + bytes([data[-1] | (1 << bit)])
         with pytest.raises(CodecError, match="padding"):
@@ -47,14 +47,14 @@ def test_non_zero_padding_is_rejected():
 
 
 def test_unknown_version_is_rejected():
-    data = _valid()
+    data = valid_payload()
     for version in (0, 2, 255):
         with pytest.raises(CodecError, match="version"):
             decode_message(bytes([version]) + data[1:], CB, FMT, MAP)
 
 
 def test_theta_not_in_codebook_is_rejected():
-    data = bytearray(_valid(10))
+    data = bytearray(valid_payload(10))
     for code in range(10, 16):  # theta 11 .. 16
         data[HEADER_BYTES] = (code << 4) | (data[HEADER_BYTES] & 0x0F)
         with pytest.raises(CodecError, match=f"theta={code + 1} is not in the codebook"):
@@ -72,7 +72,7 @@ def test_theta_not_in_codebook_is_rejected():
     ],
 )
 def test_bad_positions_are_rejected(position, fault):
-    data = encode_message(_msg(10, [0.5], np.array([0.0]), position=position), CB, FMT)
+    data = encode_message(make_message(10, [0.5], np.array([0.0]), position=position), CB, FMT)
     with pytest.raises(CodecError, match=fault):
         decode_message(data, CB, FMT, MAP)
 
@@ -84,7 +84,7 @@ def test_non_bytes_are_rejected(data):
 
 
 def test_bytearray_and_memoryview_accepted():
-    data = _valid()
+    data = valid_payload()
     for form in (bytearray(data), memoryview(data)):
         assert decode_message(form, CB, FMT, MAP).theta == 3
 
@@ -143,7 +143,7 @@ def test_random_bodies_of_the_right_length(theta, fmt, seed):
     tail=st.binary(max_size=3),
 )
 def test_mutated_payloads_only_raise_codec_error(theta, fmt, flips, cut, tail):
-    data = bytearray(_valid(theta, fmt))
+    data = bytearray(valid_payload(theta, fmt))
     for f in flips:
         bit = f % (8 * len(data))
         data[bit // 8] ^= 0x80 >> (bit % 8)
@@ -153,7 +153,7 @@ def test_mutated_payloads_only_raise_codec_error(theta, fmt, flips, cut, tail):
 
 
 def test_single_bit_flips_in_the_body_decode_or_raise_codec_error():
-    data = _valid(5)
+    data = valid_payload(5)
     outcomes = {"ok": 0, "error": 0}
     for bit in range(8 * HEADER_BYTES, 8 * len(data)):
         bad = bytearray(data)

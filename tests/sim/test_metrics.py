@@ -93,7 +93,7 @@ def test_a_one_episode_table_says_it_has_no_interval() -> None:
 def test_one_direction_rows_keep_their_counts_as_integers_two_directions_average() -> None:
     """episodes.csv: steps, path length and bits of one run stay integers; AS and FI rows
     are the mean of the clockwise and counter-clockwise runs (floats, possibly x.5)."""
-    from sim.experiments import SCENARIOS, _merge_directions
+    from sim.experiments import SCENARIOS, merge_directions
 
     s2 = SCENARIOS["scenario2"]
 
@@ -108,7 +108,7 @@ def test_one_direction_rows_keep_their_counts_as_integers_two_directions_average
             raw.append(run(v.label, "", 305, 3112))
         else:
             raw += [run(v.label, "cw", 300, 1000), run(v.label, "ccw", 301, 1001)]
-    rows = {r["method"]: r for r in _merge_directions(raw, s2, 1)}
+    rows = {r["method"]: r for r in merge_directions(raw, s2, 1)}
     one = rows["Task-Driven Exploration"]
     assert (one["steps"], one["path_length"], one["bits"]) == (305, 306, 3112)
     assert all(type(one[k]) is int for k in ("steps", "path_length", "bits"))
