@@ -3,21 +3,20 @@
 Dijkstra on the 4- or 8-connected grid of the estimate ``xhat`` (values in [0, 1]; costs in
 traversal-time units). The graph, blocked cells, the observed-obstacle tier (a deviation
 from the paper, ``docs/design.md``, "Planner") and the deterministic tie-breaking rule are
-documented in :func:`plan_path`.
+documented in :func:`plan_path`; the graphs themselves are built by :mod:`actor.grid_graph`.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import breadth_first_order, dijkstra
+from scipy.sparse.csgraph import dijkstra
 
+from actor.grid_graph import all_grid_edges, bfs_depth, csr_from_edges, grid_edges
 from common.errors import TdeError
 from common.grid import Cell, finite_grid
 
@@ -125,32 +124,49 @@ def plan_path(
     the map, the mask does not match the map or ``connectivity`` is not 4 or 8.
     """
     paper_cost = cost = cell_cost(xhat, a=a, eps=eps)
-    shape = cost.shape
     if observed_blocked is not None:
-        cost = _tiered(cost, observed_blocked, a=a, eps=eps)
-    s = _check_cell(start, shape, "start")
-    g = _check_cell(goal, shape, "goal")
+        cost = tiered_cost(cost, observed_blocked, a=a, eps=eps)
+    s = _check_cell(start, cost.shape, "start")
+    g = _check_cell(goal, cost.shape, "goal")
     moves = _moves(connectivity)
-    allowed = np.ones(shape, dtype=bool) if allow_blocked else np.asarray(xhat) <= eps
-    if not (allowed[s] and allowed[g]):
+    path = _optimal_path(cost, s, g, moves, None if allow_blocked else np.asarray(xhat) <= eps)
+    if path is None:
         return PlanResult(path=None, cost=math.inf, reachable=False)
-    W = shape[1]
-    src, dst = _all_edges(shape, moves) if allow_blocked else _edges(shape, moves, allowed)
-    graph = _csr(src, dst, cost.reshape(-1)[dst], cost.size)
-    dist = dijkstra(graph, directed=True, indices=s[0] * W + s[1])
-    gi = g[0] * W + g[1]
-    if not np.isfinite(dist[gi]):
-        return PlanResult(path=None, cost=math.inf, reachable=False)
-    path = _backtrack(dist, cost.reshape(-1), None if allow_blocked else allowed,
-                      s[0] * W + s[1], gi, shape, moves)
     rows, cols = np.array(path).T
     # path_cost's sum (math.fsum is exact, so the order is free) of the cells just found
     total = math.fsum(paper_cost[rows, cols].tolist())
     return PlanResult(path=path, cost=total, reachable=True)
 
 
-def _tiered(cost: np.ndarray, observed_blocked: np.ndarray, *, a: float, eps: float) -> np.ndarray:
-    """``cost`` with the observed obstacles raised to ``OBSERVED_TIER * N^2 (eps + a)``."""
+def _optimal_path(
+    cost: np.ndarray, s: Cell, g: Cell, moves: tuple[Cell, ...], allowed: np.ndarray | None
+) -> tuple[Cell, ...] | None:
+    """Eq. (path) on the grid graph of ``moves`` between the ``allowed`` cells (None: all)
+    with the vertex costs ``cost`` (traversal-time units): Dijkstra from ``s``, then the
+    tie-broken walk back from ``g`` (:func:`_backtrack`); None when ``g`` is unreachable."""
+    shape = cost.shape
+    if allowed is not None and not (allowed[s] and allowed[g]):
+        return None
+    W = shape[1]
+    if allowed is None:
+        src, dst = all_grid_edges(shape, moves)
+    else:
+        src, dst = grid_edges(shape, moves, allowed)
+    graph = csr_from_edges(src, dst, cost.reshape(-1)[dst], cost.size)
+    dist = dijkstra(graph, directed=True, indices=s[0] * W + s[1])
+    gi = g[0] * W + g[1]
+    if not np.isfinite(dist[gi]):
+        return None
+    return _backtrack(dist, cost.reshape(-1), allowed, s[0] * W + s[1], gi, shape, moves)
+
+
+def tiered_cost(
+    cost: np.ndarray, observed_blocked: np.ndarray, *, a: float, eps: float
+) -> np.ndarray:
+    """``cost`` (the ``(H, W)`` costs of Eq. (cell_cost), traversal-time units) with the
+    observed obstacles, the boolean mask ``observed_blocked``, raised to ``OBSERVED_TIER
+    * N^2 (eps + a)`` (the tier of :func:`plan_path`). Raises :class:`PlannerError` when
+    the mask is not boolean of the map's shape."""
     mask = np.asarray(observed_blocked)
     if mask.shape != cost.shape or mask.dtype != bool:
         raise PlannerError(
@@ -161,44 +177,7 @@ def _tiered(cost: np.ndarray, observed_blocked: np.ndarray, *, a: float, eps: fl
     return np.where(mask, OBSERVED_TIER * n * n * (eps + a), cost)
 
 
-# -- graph building -----------------------------------------------------------
-
-
-def _edges(
-    shape: tuple[int, int], moves: Sequence[Cell], allowed: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Directed edges (flat source, flat destination) between allowed cells, all moves,
-    ordered by source, then destination (the order of a canonical CSR matrix)."""
-    H, W = shape
-    rows, cols = np.indices(shape)
-    srcs, dsts = [], []
-    for dr, dc in moves:
-        r2, c2 = rows + dr, cols + dc
-        ok = (r2 >= 0) & (r2 < H) & (c2 >= 0) & (c2 < W) & allowed
-        ok[ok] &= allowed[r2[ok], c2[ok]]
-        srcs.append((rows * W + cols)[ok])
-        dsts.append((r2 * W + c2)[ok])
-    src, dst = np.concatenate(srcs), np.concatenate(dsts)
-    order = np.lexsort((dst, src))
-    return src[order], dst[order]
-
-
-@functools.lru_cache(maxsize=16)
-def _all_edges(shape: tuple[int, int], moves: tuple[Cell, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_edges` between all cells (read-only; the graph of every ``allow_blocked`` plan)."""
-    src, dst = _edges(shape, moves, np.ones(shape, dtype=bool))
-    src.setflags(write=False)
-    dst.setflags(write=False)
-    return src, dst
-
-
-def _csr(src: np.ndarray, dst: np.ndarray, weight: np.ndarray, n: int) -> sp.csr_matrix:
-    """Sparse adjacency from edges in :func:`_edges` order, built directly in canonical CSR
-    form (what the COO route gives); explicit zero weights stay edges (scipy's csgraph
-    convention)."""
-    indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
-    return sp.csr_matrix((weight, dst, indptr), shape=(n, n))
+# -- the walk back along tight edges --------------------------------------------
 
 
 def _backtrack(
@@ -220,7 +199,7 @@ def _backtrack(
     """
     H, W = shape
     hops = _tight_hops(dist, cost, allowed, si, shape, moves)
-    # the walk in Python floats (_is_tight_one), without numpy scalars
+    # the walk in Python floats (is_tight_one), without numpy scalars
     path = [gi]
     v = gi
     while v != si:
@@ -231,7 +210,7 @@ def _backtrack(
             if not (0 <= pr < H and 0 <= pc < W):
                 continue
             u = pr * W + pc
-            if hops.item(u) == hv and _is_tight_one(dist.item(u), cv, dv):
+            if hops.item(u) == hv and is_tight_one(dist.item(u), cv, dv):
                 break
         else:  # pragma: no cover - impossible: finite hops[v] means a tight predecessor exists
             raise AssertionError("planner backtracking lost the optimal path")
@@ -250,9 +229,10 @@ def _tight_hops(
 ) -> np.ndarray:
     """Edges from ``si`` to every cell along tight edges (inf where none leads).
 
-    The tight edges of the grid graph (:func:`_edges` between ``allowed`` cells, or
-    :func:`_all_edges`), found per move on shifted views of the map instead of per edge:
-    the same test as :func:`_is_tight`, the same edge set, so the same hop counts.
+    The tight edges of the grid graph (:func:`actor.grid_graph.grid_edges` between
+    ``allowed`` cells, or :func:`actor.grid_graph.all_grid_edges`), found per move on
+    shifted views of the map instead of per edge: the same test as :func:`is_tight`, the
+    same edge set, so the same hop counts.
     """
     H, W = shape
     d, c = dist.reshape(H, W), cost.reshape(H, W)
@@ -271,61 +251,21 @@ def _tight_hops(
         masks[(*us, j)] = tight
     src, j = np.nonzero(masks.reshape(H * W, len(order)))
     offset = np.array([dr * W + dc for dr, dc in order], dtype=np.int64)
-    graph = _csr(src, src + offset[j], np.ones(src.size), H * W)
-    return _bfs_depth(graph, si)
+    graph = csr_from_edges(src, src + offset[j], np.ones(src.size), H * W)
+    return bfs_depth(graph, si)
 
 
-def _bfs_depth(graph: sp.csr_matrix, root: int) -> np.ndarray:
-    """Unweighted shortest-path lengths from ``root`` (float, inf where unreachable), what
-    ``dijkstra(unweighted=True)`` gives, without its heap: the depths of the breadth-first
-    tree. A first-in first-out search lists the cells level by level, each level the
-    children of the one before, so the levels are runs of the order; the depths are
-    checked against the tree (``depth[v] == depth[pred[v]] + 1``), and found by pointer
-    jumping instead should that ever fail."""
-    n = graph.shape[0]
-    order, pred = breadth_first_order(graph, root, directed=True, return_predecessors=True)
-    pos = np.empty(n, dtype=np.int64)
-    pos[order] = np.arange(order.size)
-    parent = pos[pred[order[1:]]]  # position of each listed cell's parent (root excluded)
-    ends = [1]
-    while ends[-1] < order.size:  # level L + 1: the cells whose parent lies in level L
-        ends.append(1 + int(np.searchsorted(parent, ends[-1], side="left")))
-        if ends[-1] <= ends[-2]:
-            break  # not a level-ordered list: fall back below
-    depth = np.zeros(n, dtype=np.int64)
-    if ends[-1] == order.size:
-        depth[order] = np.repeat(np.arange(len(ends)), np.diff([0, *ends]))
-    if not np.array_equal(depth[order[1:]], depth[pred[order[1:]]] + 1):
-        depth = _jump_depth(order, pred, n)
-    out = np.full(n, np.inf)
-    out[order] = depth[order]
-    return out
-
-
-def _jump_depth(order: np.ndarray, pred: np.ndarray, n: int) -> np.ndarray:
-    """Depths of the tree ``pred`` (cells listed in ``order``, root first), by pointer
-    jumping."""
-    up = np.arange(n)
-    up[order[1:]] = pred[order[1:]]  # the root and unlisted cells point at themselves
-    depth = np.zeros(n, dtype=np.int64)
-    depth[order[1:]] = 1
-    while True:  # depth[v]: edges from v up to up[v]; jump until every up[v] is the root
-        nxt = up[up]
-        if np.array_equal(nxt, up):
-            return depth
-        depth += depth[up]
-        up = nxt
-
-
-def _is_tight(dist_u: np.ndarray, cost_v: np.ndarray, dist_v: np.ndarray) -> np.ndarray:
-    """``dist_u + cost_v == dist_v`` to a relative ``TIE_RTOL`` (False where dist_u is inf)."""
+def is_tight(dist_u: np.ndarray, cost_v: np.ndarray, dist_v: np.ndarray) -> np.ndarray:
+    """The tie test of :func:`plan_path` per edge ``u -> v``: ``dist_u + cost_v == dist_v``
+    to a relative ``TIE_RTOL`` (False where ``dist_u`` is inf); path costs in
+    traversal-time units."""
     with np.errstate(invalid="ignore"):
         gap = np.abs(dist_u + cost_v - dist_v)
     return np.isfinite(dist_u) & (gap <= TIE_RTOL * (1.0 + np.abs(dist_v)))
 
 
-def _is_tight_one(dist_u: float, cost_v: float, dist_v: float) -> bool:
-    """:func:`_is_tight` for one edge in Python floats (the same IEEE arithmetic)."""
+def is_tight_one(dist_u: float, cost_v: float, dist_v: float) -> bool:
+    """:func:`is_tight` for one edge in Python floats (the same IEEE arithmetic)."""
     return math.isfinite(dist_u) and abs(dist_u + cost_v - dist_v) <= TIE_RTOL * (
         1.0 + abs(dist_v))
 

@@ -334,15 +334,17 @@ def test_graph_built_directly_equals_scipys_coo_route(connectivity):
     same arrays as scipy's COO conversion, with and without a mask of allowed cells."""
     import scipy.sparse as sp
 
-    from actor.planner import _all_edges, _csr, _edges, _moves
+    from actor.grid_graph import all_grid_edges, csr_from_edges, grid_edges
+    from actor.planner import MOVES_4, MOVES_8
 
     rng = np.random.default_rng(3)
     shape = (7, 9)
-    moves = _moves(connectivity)
+    moves = MOVES_8 if connectivity == 8 else MOVES_4
     weight_of = rng.random(shape[0] * shape[1])
     weight_of[5] = 0.0  # an explicit zero weight stays an edge
-    for src, dst in (_all_edges(shape, moves), _edges(shape, moves, rng.random(shape) < 0.7)):
-        ours = _csr(src, dst, weight_of[dst], weight_of.size)
+    for src, dst in (all_grid_edges(shape, moves),
+                     grid_edges(shape, moves, rng.random(shape) < 0.7)):
+        ours = csr_from_edges(src, dst, weight_of[dst], weight_of.size)
         ref = sp.csr_matrix((weight_of[dst], (src, dst)), shape=ours.shape)
         assert np.array_equal(ours.indptr, ref.indptr)
         assert np.array_equal(ours.indices, ref.indices)
@@ -353,15 +355,15 @@ def test_graph_built_directly_equals_scipys_coo_route(connectivity):
 def test_one_edge_tie_test_agrees_with_the_vectorised_one():
     """The backtrack's scalar tie test and the vectorised one give the same verdicts,
     exact ties, near ties at TIE_RTOL, misses and unreachable (inf) sources included."""
-    from actor.planner import TIE_RTOL, _is_tight, _is_tight_one
+    from actor.planner import TIE_RTOL, is_tight, is_tight_one
 
     rng = np.random.default_rng(11)
     du = rng.random(400) * 50
     cv = rng.random(400)
     dv = du + cv + rng.choice([0.0, 0.5, 2.0, -2.0], size=400) * TIE_RTOL * (1 + du + cv)
     du[::37] = np.inf
-    vec = _is_tight(du, cv, dv)
-    one = [_is_tight_one(a, b, c)
+    vec = is_tight(du, cv, dv)
+    one = [is_tight_one(a, b, c)
            for a, b, c in zip(du.tolist(), cv.tolist(), dv.tolist(), strict=True)]
     assert vec.tolist() == one
     assert 0 < sum(one) < len(one)

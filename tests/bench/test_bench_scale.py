@@ -14,10 +14,11 @@ from scipy.sparse.csgraph import breadth_first_order, dijkstra
 
 import bench.scale as scale
 import common.decoding.conic as pc
+from actor import grid_graph as gg
 from actor import planner as pl
 from bench.scale import Config, measure, setup, timed_rounds
 from common.decoding import IncrementalDecoder
-from common.uncertainty import bound_from_interval, observe, tighten
+from common.uncertainty import bound_from_interval, tighten
 from common.weights import nearest_node_pairs, path_weights
 from sim.episode import run_episode
 
@@ -105,21 +106,21 @@ def _reference_plan(xhat, start, goal, *, a, eps, connectivity, allow_blocked, o
     scipy's unweighted Dijkstra (the planner before the speed-up)."""
     cost = pl.cell_cost(xhat, a=a, eps=eps)
     if observed is not None:
-        cost = pl._tiered(cost, observed, a=a, eps=eps)
+        cost = pl.tiered_cost(cost, observed, a=a, eps=eps)
     H, W = cost.shape
-    moves = pl._moves(connectivity)
+    moves = pl.MOVES_8 if connectivity == 8 else pl.MOVES_4
     allowed = np.ones(cost.shape, bool) if allow_blocked else np.asarray(xhat) <= eps
     if not (allowed[start] and allowed[goal]):
         return None
-    src, dst = pl._all_edges(cost.shape, moves) if allow_blocked else pl._edges(
+    src, dst = gg.all_grid_edges(cost.shape, moves) if allow_blocked else gg.grid_edges(
         cost.shape, moves, allowed)
     c = cost.reshape(-1)
     si, gi = start[0] * W + start[1], goal[0] * W + goal[1]
-    dist = dijkstra(pl._csr(src, dst, c[dst], c.size), directed=True, indices=si)
+    dist = dijkstra(gg.csr_from_edges(src, dst, c[dst], c.size), directed=True, indices=si)
     if not np.isfinite(dist[gi]):
         return None
-    tight = pl._is_tight(dist[src], c[dst], dist[dst])
-    hops = dijkstra(pl._csr(src[tight], dst[tight], np.ones(int(tight.sum())), c.size),
+    tight = pl.is_tight(dist[src], c[dst], dist[dst])
+    hops = dijkstra(gg.csr_from_edges(src[tight], dst[tight], np.ones(int(tight.sum())), c.size),
                     directed=True, indices=si, unweighted=True)
     d, cl, hp = dist.tolist(), c.tolist(), hops.tolist()
     path, v = [gi], gi
@@ -129,7 +130,7 @@ def _reference_plan(xhat, start, goal, *, a, eps, connectivity, allow_blocked, o
             pr, pc = r + dr, col + dc
             if 0 <= pr < H and 0 <= pc < W:
                 u = pr * W + pc
-                if hp[u] == hp[v] - 1 and pl._is_tight_one(d[u], cl[v], d[v]):
+                if hp[u] == hp[v] - 1 and pl.is_tight_one(d[u], cl[v], d[v]):
                     break
         else:
             raise AssertionError("lost")
@@ -167,10 +168,10 @@ def test_bfs_depth_equals_unweighted_dijkstra():
         g = sp.csr_matrix((np.ones(m), (a, b)), shape=(n, n))
         root = int(rng.integers(n))
         want = dijkstra(g, directed=True, indices=root, unweighted=True)
-        assert np.array_equal(pl._bfs_depth(g, root), want)
+        assert np.array_equal(gg.bfs_depth(g, root), want)
         order, pred = breadth_first_order(g, root, directed=True, return_predecessors=True)
         jumped = np.full(n, np.inf)
-        jumped[order] = pl._jump_depth(order, pred, n)[order]  # the fallback agrees too
+        jumped[order] = gg.jump_depth(order, pred, n)[order]  # the fallback agrees too
         assert np.array_equal(jumped, want)
 
 
@@ -205,10 +206,10 @@ def test_symmetry_classes_and_candidate_bounds_equal_their_direct_forms(monkeypa
 
     def checked(self, cand):
         nonlocal bounds
-        lower, upper = observe(self._lower, self._upper, self._cs.exact)
+        lower, upper = self.uncertainty_interval()  # new arrays, observations applied
         tighten(lower, upper, cand)
-        seen = ~np.isnan(self._cs.exact)
-        lower[seen] = upper[seen] = np.clip(self._cs.exact[seen], 0.0, 1.0)
+        seen = ~np.isnan(self.exact)
+        lower[seen] = upper[seen] = np.clip(self.exact[seen], 0.0, 1.0)
         got = with_candidate(self, cand)
         assert got.tobytes() == bound_from_interval(lower, upper).tobytes()
         bounds += 1
