@@ -14,6 +14,7 @@ import argparse
 import json
 import logging
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,19 +33,40 @@ log = logging.getLogger("tde.runtime")
 
 # ------------------------------------------------------------------ tde actor
 def run_actor_cmd(args: argparse.Namespace) -> int:
-    from actor.runtime import run_actor
-
     setup_logging(args, "actor")
     mission = load_cli_mission(args)
     if args.out:
         make_out_dir(args.out)
-    plog = recovered = contents = None
-    if args.log is not None:
-        from actor.replay import fault_wrapped, open_payload_log
-
-        plog, recovered, contents = open_payload_log(args.log, mission)
-        plog = fault_wrapped(plog, os.environ.get("TDE_FAULT_ACTOR_CRASH"))
+    plog, recovered, contents = _open_payload_log(args, mission)
     stop = install_stop(args)
+    run = _run_on_bus(args, mission, stop, plog, recovered)
+    if contents is not None:
+        from actor.replay import recovery_summary
+
+        rec = run.summary["runtime"]
+        rec["recovery"] = {**(rec["recovery"] or {}), **recovery_summary(contents)}
+    if args.out:
+        write_actor_outputs(args.out, mission, run, args.snapshot, figures=args.figures)
+    ready_line(args, "DONE")
+    return _print_summary(args, run.summary)
+
+
+def _open_payload_log(args: argparse.Namespace, mission: Any) -> tuple[Any, Any, Any]:
+    """``--log``: the payload log (fault-wrapped), what it recovered, and its contents;
+    all None without the flag."""
+    if args.log is None:
+        return None, None, None
+    from actor.replay import fault_wrapped, open_payload_log
+
+    plog, recovered, contents = open_payload_log(args.log, mission)
+    return fault_wrapped(plog, os.environ.get("TDE_FAULT_ACTOR_CRASH")), recovered, contents
+
+
+def _run_on_bus(args: argparse.Namespace, mission: Any, stop: Any, plog: Any,
+                recovered: Any) -> Any:
+    """Open the Actor's bus, run the mission on it, and close the bus and ``plog``."""
+    from actor.runtime import run_actor
+
     try:
         bus, framing, endpoints, _ = open_bus(args, mission, "actor", "actor")
     except BaseException:
@@ -54,25 +76,11 @@ def run_actor_cmd(args: argparse.Namespace) -> int:
     try:
         ready_line(args, "READY actor " + " ".join(endpoints))
         log.info("actor: listening on %s; waiting for Sensors %s", endpoints, mission.sensor_ids)
-
-        def progress(info: dict[str, Any]) -> None:
-            r, c = info["actor"]
-            ready_line(args, f"ROUND {info['t']} {info['active']} {info['accepted']} {r} {c}")
-            if info["active"] or info["t"] % 50 == 0:
-                log.info(
-                    "actor: round %d, %d/%d payloads, actor at (%d, %d)",
-                    info["t"],
-                    info["accepted"],
-                    info["active"],
-                    r,
-                    c,
-                )
-
-        run = run_actor(
+        return run_actor(
             mission,
             bus,
             stop=stop,
-            progress=progress,
+            progress=_progress_reporter(args),
             framing=framing,
             record=bool(args.out),
             baseline=not args.no_baseline,
@@ -83,15 +91,31 @@ def run_actor_cmd(args: argparse.Namespace) -> int:
         bus.close()
         if plog is not None:
             plog.close()
-    if contents is not None:
-        from actor.replay import recovery_summary
 
-        rec = run.summary["runtime"]
-        rec["recovery"] = {**(rec["recovery"] or {}), **recovery_summary(contents)}
-    if args.out:
-        write_actor_outputs(args.out, mission, run, args.snapshot, figures=args.figures)
-    ready_line(args, "DONE")
-    s = run.summary
+
+def _progress_reporter(args: argparse.Namespace) -> Callable[[dict[str, Any]], None]:
+    """The per-round callback: a ``ROUND`` ready line, and a log line every active round
+    (and every 50th)."""
+
+    def progress(info: dict[str, Any]) -> None:
+        r, c = info["actor"]
+        ready_line(args, f"ROUND {info['t']} {info['active']} {info['accepted']} {r} {c}")
+        if info["active"] or info["t"] % 50 == 0:
+            log.info(
+                "actor: round %d, %d/%d payloads, actor at (%d, %d)",
+                info["t"],
+                info["accepted"],
+                info["active"],
+                r,
+                c,
+            )
+
+    return progress
+
+
+def _print_summary(args: argparse.Namespace, s: dict[str, Any]) -> int:
+    """Print the summary (``--json``: one JSON object; quiet with ``--ready-lines``); the
+    exit status: 3 if interrupted, else 0."""
     if args.json:
         print(json.dumps(s), flush=True)
     elif not args.ready_lines:

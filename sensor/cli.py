@@ -58,35 +58,18 @@ def tls_diagnosis(config: Any) -> Iterator[str]:
 
 def run_sensor_cmd(args: argparse.Namespace) -> int:
     from common.world import World
-    from sensor.runtime import SimulatedBody, fly_vehicle, land_vehicle, run_sensor, sensor_logic
+    from sensor.runtime import SimulatedBody, fly_vehicle, land_vehicle, sensor_logic
 
     setup_logging(args, f"sensor{args.id}")
     mission = load_cli_mission(args)
     if args.stats:
         make_out_dir(args.stats.parent, "--stats")
-    if args.vehicle is not None:
-        from common.mavlink.endpoints import VehicleError, check_endpoint
-
-        try:
-            check_endpoint(args.vehicle)
-        except VehicleError as e:
-            raise TdeError(f"--vehicle: {e}") from None
-        mission.check_vehicles()
-    if args.vehicle_signing_key_file is not None and args.vehicle is None:
-        raise TdeError("--vehicle-signing-key-file is the key of a --vehicle: give --vehicle too")
-    vehicle_key = _vehicle_key(args)
+    vehicle_key = _check_vehicle_flags(args, mission)
     if args.id not in mission.sensor_ids:
         raise TdeError(f"--id {args.id}: this mission has Sensors {mission.sensor_ids}")
     p = mission.run_params()
     logic, start = sensor_logic(mission, args.id)
-    if args.start is not None:
-        from common.grid import window_fits
-
-        if not window_fits(args.start, (p.sensor_view, p.sensor_view), mission.grid.shape):
-            raise TdeError(f"--start {args.start}: a {p.sensor_view}x{p.sensor_view} Sensor "
-                           f"view there does not fit on the {mission.grid.height}x"
-                           f"{mission.grid.width} map")
-        start = args.start
+    start = _start_cell(args, mission, p, start)
     world = World(mission.grid, actor_view=p.actor_view, sensor_view=p.sensor_view,
                   sensor_speed=p.sensor_speed)
     stop = install_stop(args)
@@ -97,23 +80,64 @@ def run_sensor_cmd(args: argparse.Namespace) -> int:
     else:
         body = SimulatedBody(world, start)
     try:
-        bus, _, _, config = open_bus(args, mission, "sensor", f"sensor{args.id}")
-        try:
-            report = run_sensor(
-                mission,
-                args.id,
-                bus,
-                body,
-                logic=logic,
-                stop=stop,
-                on_ready=lambda: ready_line(args, f"READY sensor {args.id}"),
-                diagnose=lambda: tls_diagnosis(config),
-            )
-        finally:
-            bus.close()
+        report = _run_on_bus(args, mission, body, logic, stop)
     finally:
         if vehicle is not None:
             land_vehicle(vehicle)
+    return _finish(args, report)
+
+
+def _check_vehicle_flags(args: argparse.Namespace, mission: Any) -> bytes | None:
+    """Check ``--vehicle`` and the mission's vehicle settings; the vehicle's signing key."""
+    if args.vehicle is not None:
+        from common.mavlink.endpoints import VehicleError, check_endpoint
+
+        try:
+            check_endpoint(args.vehicle)
+        except VehicleError as e:
+            raise TdeError(f"--vehicle: {e}") from None
+        mission.check_vehicles()
+    if args.vehicle_signing_key_file is not None and args.vehicle is None:
+        raise TdeError("--vehicle-signing-key-file is the key of a --vehicle: give --vehicle too")
+    return _vehicle_key(args)
+
+
+def _start_cell(args: argparse.Namespace, mission: Any, p: Any, default: Any) -> Any:
+    """``--start`` if given (its Sensor view must fit on the map), else ``default``."""
+    if args.start is None:
+        return default
+    from common.grid import window_fits
+
+    if not window_fits(args.start, (p.sensor_view, p.sensor_view), mission.grid.shape):
+        raise TdeError(f"--start {args.start}: a {p.sensor_view}x{p.sensor_view} Sensor "
+                       f"view there does not fit on the {mission.grid.height}x"
+                       f"{mission.grid.width} map")
+    return args.start
+
+
+def _run_on_bus(args: argparse.Namespace, mission: Any, body: Any, logic: Any,
+                stop: Any) -> Any:
+    """Open this Sensor's bus, run the mission on it with ``body``, close the bus."""
+    from sensor.runtime import run_sensor
+
+    bus, _, _, config = open_bus(args, mission, "sensor", f"sensor{args.id}")
+    try:
+        return run_sensor(
+            mission,
+            args.id,
+            bus,
+            body,
+            logic=logic,
+            stop=stop,
+            on_ready=lambda: ready_line(args, f"READY sensor {args.id}"),
+            diagnose=lambda: tls_diagnosis(config),
+        )
+    finally:
+        bus.close()
+
+
+def _finish(args: argparse.Namespace, report: Any) -> int:
+    """Write ``--stats``, log the outcome, say DONE; the exit status (3: the Actor was lost)."""
     if args.stats:
         args.stats.parent.mkdir(parents=True, exist_ok=True)
         args.stats.write_text(json.dumps(report.to_json()) + "\n")
