@@ -133,6 +133,28 @@ class Encoder:
         """
         w = np.asarray(weights, dtype=float).reshape(-1)
         seen = ~np.isnan(self.observed)
+        cands = self._bounded_candidates(center, window_values, w, seen, t)
+        # best bound first, with or without pruning: the decodes a pruned search makes are
+        # then a prefix of the exhaustive one's, so even the rounding of J is the same
+        cands.sort(key=lambda c: (c.bound, c.rank))
+        chosen, scores, pruned = self._search(cands, w, seen)
+        return EncoderChoice(
+            theta=chosen.theta,
+            message=chosen.message,
+            abstraction=chosen.abstraction,
+            payload=encode_message(chosen.message, self.codebook, self.fmt),
+            body_bits=self.fmt.body_bits(chosen.abstraction.k),
+            scores=scores,
+            pruned=tuple(sorted(pruned)),
+            bounds={c.theta: c.bound for c in cands},
+        )
+
+    def _bounded_candidates(
+        self, center: Cell, window_values: np.ndarray, w: np.ndarray, seen: np.ndarray, t: int
+    ) -> list[_Candidate]:
+        """Every template's candidate with ``H`` of Eq. (encoder_b) and the pruning bound
+        ``lambda(theta) + beta D_out + (1 - beta) H(theta)`` of :meth:`choose` (``w``: the
+        flat weights, ``seen``: the cells the Sensor has observed), in ``thetas`` order."""
         p = self.params
         rank = {theta: i for i, theta in enumerate(self.thetas)}  # ties: the first theta
         base = np.zeros_like(w)
@@ -148,9 +170,16 @@ class Encoder:
                 outside[key][self.decoder.changed_cells(ab)] = False
             bound = p.beta * float(np.sum(base[outside[key]])) + (1.0 - p.beta) * H + p.lam(ab.k)
             cands.append(_Candidate(bound, rank[theta], theta, msg, ab, H))
-        # best bound first, with or without pruning: the decodes a pruned search makes are
-        # then a prefix of the exhaustive one's, so even the rounding of J is the same
-        cands.sort(key=lambda c: (c.bound, c.rank))
+        return cands
+
+    def _search(
+        self, cands: list[_Candidate], w: np.ndarray, seen: np.ndarray
+    ) -> tuple[_Candidate, dict[int, float], list[int]]:
+        """Decode the candidates in the order given and score them, ``J_t(theta)`` of
+        Eq. (encoder_a); with ``prune``, stop decoding once a bound exceeds the best ``J``
+        so far by more than ``PRUNE_RTOL`` (:meth:`choose`). Returns the winner (ties by
+        rank), the scores and the thetas left undecoded."""
+        p = self.params
         best: tuple[float, _Candidate] | None = None
         scores: dict[int, float] = {}
         pruned: list[int] = []
@@ -167,17 +196,7 @@ class Encoder:
             if best is None or (score, c.rank) < (best[0], best[1].rank):
                 best = (score, c)
         assert best is not None
-        chosen = best[1]
-        return EncoderChoice(
-            theta=chosen.theta,
-            message=chosen.message,
-            abstraction=chosen.abstraction,
-            payload=encode_message(chosen.message, self.codebook, self.fmt),
-            body_bits=self.fmt.body_bits(chosen.abstraction.k),
-            scores=scores,
-            pruned=tuple(sorted(pruned)),
-            bounds={c.theta: c.bound for c in cands},
-        )
+        return best[1], scores, pruned
 
     def _d_terms(self, w: np.ndarray, seen: np.ndarray, xhat: np.ndarray) -> np.ndarray:
         """The per-cell terms of D over the observed cells ``seen`` (:meth:`choose`)."""
