@@ -59,7 +59,7 @@ def tolerance_sweep(grid: GridMap, params: Params, variant: Variant,
     default and 1e-6 side by side, how much a looser solver could save.
     """
     with solver_clock(record=True) as rec:
-        _timed(grid, params, variant, "", starts)
+        timed_episode(grid, params, variant, "", starts)
     out = {}
     for label, settings in TOLERANCES:
         with solver_clock() as clock:
@@ -80,8 +80,11 @@ PARTS = (
 )
 
 
-def _timed(grid, params, variant, direction, starts):
-    """(wall seconds, the episode's summary, seconds inside Clarabel) of one episode."""
+def timed_episode(grid: GridMap, params: Params, variant: Variant, direction: str,
+                  starts: list[Cell]) -> tuple[float, dict, float]:
+    """One episode of ``variant`` (its ``ell`` and method; ``direction`` of a square route,
+    "" for the default "cw") from the Sensor ``starts``: (wall seconds, the episode's
+    summary, seconds inside Clarabel's calls, :func:`common.decoding.solver_clock`)."""
     with solver_clock() as clock:
         t0 = time.perf_counter()
         r = run_episode(grid, params.replace(ell=variant.ell),
@@ -100,7 +103,7 @@ def profile_shares(grid, params, variant, starts) -> dict[str, float]:
     """
     prof = cProfile.Profile()
     prof.enable()
-    _timed(grid, params, variant, "", starts)
+    timed_episode(grid, params, variant, "", starts)
     prof.disable()
     stats = pstats.Stats(prof).stats  # (file, line, name) -> (cc, nc, tt, ct, callers)
     total = max(ct for (_, _, name), (_, _, _, ct, _) in stats.items() if name == "run_episode")
@@ -130,33 +133,10 @@ def run(args: argparse.Namespace) -> int:
     grid, params = default_map(), Params()
     s1 = SCENARIOS["scenario1"]
     l10 = next(v for v in s1.variants if v.label == "l = 10")
-    times, exhaustive, inside = [], [], []
-    for i in range(args.repeats):
-        starts = episode_starts(args.seed, i, s1.n_sensors, grid, params)
-        dt, pruned, solver_s = _timed(grid, params, l10, "", starts)
-        dt_all, full, _ = _timed(grid, params.replace(encoder_prune=False), l10, "", starts)
-        if pruned != full:
-            raise RuntimeError(f"episode {i}: the pruned encoder changed the result")
-        times.append(dt)
-        exhaustive.append(dt_all)
-        inside.append(solver_s)
-        print(f"scenario1 l=10 episode {i + 1}/{args.repeats}: {dt:.2f} s, {solver_s:.2f} s "
-              f"in Clarabel (every candidate decoded: {dt_all:.2f} s)", file=sys.stderr)
-    per_variant: dict[str, float] = {}
-    per_variant_solver: dict[str, float] = {}
-    for scenario in SCENARIOS.values():
-        starts = episode_starts(args.seed, 0, scenario.n_sensors, grid, params)
-        for v in scenario.variants:
-            key = f"{scenario.name}/{v.label}"
-            if v is l10:
-                per_variant[key] = statistics.median(times)
-                per_variant_solver[key] = statistics.median(inside)
-                continue
-            runs = [_timed(grid, params, v, d, starts) for d in v.directions]
-            per_variant[key] = sum(r[0] for r in runs)
-            per_variant_solver[key] = sum(r[2] for r in runs)
-            print(f"{scenario.name} {v.label}: {per_variant[key]:.2f} s, "
-                  f"{per_variant_solver[key]:.2f} s in Clarabel", file=sys.stderr)
+    times, exhaustive, inside = _scenario1_times(grid, params, l10, args.seed, args.repeats)
+    per_variant, per_variant_solver = _variant_times(grid, params, l10, args.seed,
+                                                     statistics.median(times),
+                                                     statistics.median(inside))
     projected = args.sims * sum(per_variant.values()) / args.workers
     solver_floor = args.sims * sum(per_variant_solver.values()) / args.workers
     shares = None
@@ -185,20 +165,74 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(out))
     else:
-        print(f"Scenario-1 episode (3 Sensors, l = 10): median {out['episode_s_median']:.2f} s "
-              f"over {len(times)}; every candidate decoded: "
-              f"{out['episode_s_median_no_prune']:.2f} s ({out['prune_speedup']:.2f}x)")
-        print(f"projected Table 1 + Table 2 ({args.sims} episodes per column, "
-              f"{args.workers} workers): {projected / 60:.1f} min, of which "
-              f"{solver_floor / 60:.1f} min inside Clarabel's own calls (with Clarabel and "
-              f"these solves, a faster Python side cannot go below it)")
-        if shares:
-            print("where a profiled l = 10 episode spends its time: " + ", ".join(
-                f"{k.replace('_', ' ')} {100 * v:.0f} %" for k, v in shares.items())
-                + " (Clarabel is inside the encoder and the Actor decode)")
-        if sweep:
-            ours = sweep[TOLERANCES[0][0]]["clarabel_s"]
-            print("one Greedy episode's Clarabel problems solved again: " + ", ".join(
-                f"{label} {r['clarabel_s']:.2f} s ({ours / r['clarabel_s']:.2f}x, "
-                f"{r['iterations']} iterations)" for label, r in sweep.items()))
+        _print_figures(out, len(times))
     return 0
+
+
+def _scenario1_times(grid: GridMap, params: Params, l10: Variant, seed: int,
+                     repeats: int) -> tuple[list[float], list[float], list[float]]:
+    """``repeats`` seeded Scenario-1 episodes of ``l10``, each run pruned and with
+    ``encoder_prune = false`` side by side: (wall seconds pruned, wall seconds with every
+    candidate decoded, seconds inside Clarabel pruned), one entry per episode. Raises
+    RuntimeError if the two runs of an episode differ."""
+    n_sensors = SCENARIOS["scenario1"].n_sensors
+    times, exhaustive, inside = [], [], []
+    for i in range(repeats):
+        starts = episode_starts(seed, i, n_sensors, grid, params)
+        dt, pruned, solver_s = timed_episode(grid, params, l10, "", starts)
+        dt_all, full, _ = timed_episode(grid, params.replace(encoder_prune=False), l10, "",
+                                        starts)
+        if pruned != full:
+            raise RuntimeError(f"episode {i}: the pruned encoder changed the result")
+        times.append(dt)
+        exhaustive.append(dt_all)
+        inside.append(solver_s)
+        print(f"scenario1 l=10 episode {i + 1}/{repeats}: {dt:.2f} s, {solver_s:.2f} s "
+              f"in Clarabel (every candidate decoded: {dt_all:.2f} s)", file=sys.stderr)
+    return times, exhaustive, inside
+
+
+def _variant_times(grid: GridMap, params: Params, l10: Variant, seed: int, l10_s: float,
+                   l10_clarabel_s: float) -> tuple[dict[str, float], dict[str, float]]:
+    """Wall seconds and seconds inside Clarabel of one episode (summed over its square
+    directions) of every variant of Tables 1 and 2, by ``"scenario/label"``; ``l10``
+    takes the medians already measured (``l10_s``, ``l10_clarabel_s``)."""
+    per_variant: dict[str, float] = {}
+    per_variant_solver: dict[str, float] = {}
+    for scenario in SCENARIOS.values():
+        starts = episode_starts(seed, 0, scenario.n_sensors, grid, params)
+        for v in scenario.variants:
+            key = f"{scenario.name}/{v.label}"
+            if v is l10:
+                per_variant[key] = l10_s
+                per_variant_solver[key] = l10_clarabel_s
+                continue
+            runs = [timed_episode(grid, params, v, d, starts) for d in v.directions]
+            per_variant[key] = sum(r[0] for r in runs)
+            per_variant_solver[key] = sum(r[2] for r in runs)
+            print(f"{scenario.name} {v.label}: {per_variant[key]:.2f} s, "
+                  f"{per_variant_solver[key]:.2f} s in Clarabel", file=sys.stderr)
+    return per_variant, per_variant_solver
+
+
+def _print_figures(out: dict, n_episodes: int) -> None:
+    """The text form of :func:`run`'s figures (``out``: its JSON object; seconds)."""
+    sims, workers = out["sims"], out["workers"]
+    projected, solver_floor = out["projected_full_reproduction_s"], out["projected_clarabel_s"]
+    shares, sweep = out["profile_shares"], out["tolerances"]
+    print(f"Scenario-1 episode (3 Sensors, l = 10): median {out['episode_s_median']:.2f} s "
+          f"over {n_episodes}; every candidate decoded: "
+          f"{out['episode_s_median_no_prune']:.2f} s ({out['prune_speedup']:.2f}x)")
+    print(f"projected Table 1 + Table 2 ({sims} episodes per column, "
+          f"{workers} workers): {projected / 60:.1f} min, of which "
+          f"{solver_floor / 60:.1f} min inside Clarabel's own calls (with Clarabel and "
+          f"these solves, a faster Python side cannot go below it)")
+    if shares:
+        print("where a profiled l = 10 episode spends its time: " + ", ".join(
+            f"{k.replace('_', ' ')} {100 * v:.0f} %" for k, v in shares.items())
+            + " (Clarabel is inside the encoder and the Actor decode)")
+    if sweep:
+        ours = sweep[TOLERANCES[0][0]]["clarabel_s"]
+        print("one Greedy episode's Clarabel problems solved again: " + ", ".join(
+            f"{label} {r['clarabel_s']:.2f} s ({ours / r['clarabel_s']:.2f}x, "
+            f"{r['iterations']} iterations)" for label, r in sweep.items()))

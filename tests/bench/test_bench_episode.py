@@ -25,16 +25,16 @@ def test_profile_shares_are_disjoint_parts_of_the_episode_with_clarabel_inside_t
 
 
 def test_timed_episode_reports_the_time_inside_clarabel_within_its_wall_time():
-    from bench.episode import _timed
+    from bench.episode import timed_episode
 
     grid, params = default_map(), Params().replace(T=4)
     s1 = SCENARIOS["scenario1"]
     l10 = next(v for v in s1.variants if v.label == "l = 10")
     starts = episode_starts(0, 0, s1.n_sensors, grid, params)
-    dt, summary, clarabel_s = _timed(grid, params, l10, "", starts)
+    dt, summary, clarabel_s = timed_episode(grid, params, l10, "", starts)
     assert summary["bits_total"] > 0  # Sensors sent quantised payloads: the Actor solved
     assert 0.0 < clarabel_s < dt
-    dt_u, _, clarabel_u = _timed(grid, params, Variant("Uninformed", "uninformed"), "", [])
+    dt_u, _, clarabel_u = timed_episode(grid, params, Variant("Uninformed", "uninformed"), "", [])
     assert clarabel_u == 0.0 < dt_u  # exact observations only: no solver call
 
 
