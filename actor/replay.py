@@ -1,7 +1,8 @@
 """Crash recovery of the Actor: replay its payload log through the node logic.
 
 A restarted Actor (``tde actor --log FILE`` with an existing log) re-runs every closed round
-of the log as the live loop ran it (:func:`replay_rounds`); the node logic is deterministic,
+of the log through the same round driver as the live rounds (:func:`replay_rounds`, the
+log as the :class:`~actor.rounds.Exchange`); the node logic is deterministic,
 so the state after the replay is the state before the crash, and a round's logged position
 that differs from the replayed one is a :class:`ReplayError`. A round begun but not closed
 is resumed live (:func:`resume_open_round`). The guarantees: ``docs/faults.md``, "The
@@ -13,7 +14,7 @@ from __future__ import annotations
 import logging
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from actor.node import Verdict
 from actor.payload_log import (
@@ -24,11 +25,13 @@ from actor.payload_log import (
     logged_rounds,
     mission_digest,
 )
-from actor.result import RoundRecord
+from actor.rounds import ActorNode, Exchange, run_rounds
+from actor.runtime_report import RoundTiming
+from common.messages import PlanMessage
+from common.params import Params
 from common.transport.bus import Message
 
 if TYPE_CHECKING:
-    from actor.runtime import ActorRuntime, RoundTiming
     from common.mission import Mission
 
 log = logging.getLogger("tde.actor")
@@ -62,7 +65,23 @@ def open_payload_log(path: str | Path, mission: Mission
     return plog, rounds, contents
 
 
-def _feed(rt: ActorRuntime, lr: LoggedRound) -> dict[int, float]:
+class LiveActor(Protocol):
+    """What the replay needs of the live Actor (:class:`actor.runtime.ActorRuntime`)."""
+
+    node: ActorNode
+    params: Params
+    ids: list[int]
+    missing_at_start: list[int]
+    timing: list[RoundTiming]
+    recovery: dict[str, Any] | None
+    replaying: bool
+
+    def take(self, msg: Message) -> tuple[int | None, Verdict | None]: ...
+
+    def restore_logged_counts(self, counts: dict[str, int]) -> None: ...
+
+
+def _feed(rt: LiveActor, lr: LoggedRound) -> dict[int, float]:
     """Hand a logged round's payloads to the node logic; every one must be ACCEPTED again."""
     arrivals = {}
     rt.replaying = True
@@ -78,38 +97,57 @@ def _feed(rt: ActorRuntime, lr: LoggedRound) -> dict[int, float]:
     return arrivals
 
 
-def replay_rounds(rt: ActorRuntime, rounds_log: list[LoggedRound], records: list[RoundRecord]
+class LoggedExchange(Exchange):
+    """The closed rounds of a payload log as the rounds' exchange: each round's logged
+    active Sensors and payloads, in the logged order; its logged end position checked."""
+
+    def __init__(self, rt: LiveActor, closed: list[LoggedRound]) -> None:
+        self.rt = rt
+        self.by_t = {lr.t: lr for lr in closed}
+        self.end = len(closed)
+        self.last_active: set[int] = set(rt.ids) - set(rt.missing_at_start)
+
+    def stopped(self, t: int) -> bool:
+        return t >= self.end
+
+    def active(self, t: int) -> list[int]:
+        return list(self.by_t[t].active)
+
+    def exchange(self, node: ActorNode, plan: PlanMessage, active: list[int]) -> None:
+        if not active:
+            return
+        node.count_downlink(plan.encode(), len(active))
+        timing = RoundTiming(t=plan.t, active=list(active), plan_s=0.0, wait_s=0.0,
+                             replayed=True)
+        timing.arrivals = _feed(self.rt, self.by_t[plan.t])
+        self.rt.timing.append(timing)
+
+    def after_round(self, node: ActorNode, t: int, active: list[int]) -> None:
+        lr = self.by_t[t]
+        if t <= self.rt.params.T:
+            self.last_active = set(lr.active)
+        if node.logic.position != lr.position:
+            raise ReplayError(f"payload log: round {t} replays to {node.logic.position}, "
+                              f"the log says {lr.position}")
+
+
+def replay_rounds(rt: LiveActor, rounds_log: list[LoggedRound]
                   ) -> tuple[int, LoggedRound | None, set[int]]:
     """Re-run the closed rounds; (next round, the open round or None, last active set).
 
-    Per round: ``plan(t, active)`` with the logged active Sensors, ``receive`` of each
-    logged payload in the logged order, ``close_round``, ``advance``, ``observe`` (the
-    Actor's own observations re-derived from the mission map at the recomputed positions).
-    The position logged at each round's end is checked against the replayed one
-    (:class:`ReplayError` if they differ: the log is not of this mission or this code).
+    Per round, through :func:`actor.rounds.run_rounds`: ``plan(t, active)`` with the logged
+    active Sensors, ``receive`` of each logged payload in the logged order, ``close_round``,
+    ``advance``, ``observe`` (the Actor's own observations re-derived from the mission map
+    at the recomputed positions). The position logged at each round's end is checked
+    against the replayed one (:class:`ReplayError` if they differ: the log is not of this
+    mission or this code).
     """
-    from actor.runtime import RoundTiming
-
-    logic, started = rt.logic, time.perf_counter()
-    last_active: set[int] = set(rt.ids) - set(rt.missing_at_start)
+    started = time.perf_counter()
     closed = [r for r in rounds_log if r.position is not None]
-    for lr in closed:
-        records.append(RoundRecord(lr.t, logic.position, (), dict(logic.sensor_positions)))
-        plan = logic.plan(lr.t, list(lr.active))
-        records[-1].path = plan.path
-        if lr.active:
-            rt.count_downlink(plan.encode(), len(lr.active))
-            timing = RoundTiming(t=lr.t, active=list(lr.active), plan_s=0.0, wait_s=0.0,
-                                 replayed=True)
-            timing.arrivals = _feed(rt, lr)
-            rt._close_round(lr.t)
-            rt.timing.append(timing)
-        if lr.t <= rt.params.T:
-            last_active = set(lr.active)
-        logic.observe(*rt.world.actor_observation(logic.advance()))
-        if logic.position != lr.position:
-            raise ReplayError(f"payload log: round {lr.t} replays to {logic.position}, "
-                              f"the log says {lr.position}")
+    if [r.t for r in closed] != list(range(len(closed))):
+        raise ReplayError("payload log: its closed rounds are not 0, 1, 2, ... in order")
+    logged = LoggedExchange(rt, closed)
+    run_rounds(rt.node, logged)
     if closed and closed[-1].counts is not None:
         rt.restore_logged_counts(closed[-1].counts)
     open_round = rounds_log[-1] if rounds_log and rounds_log[-1].position is None else None
@@ -122,10 +160,10 @@ def replay_rounds(rt: ActorRuntime, rounds_log: list[LoggedRound], records: list
     }
     log.warning("actor: replayed %d rounds in %.2f s; resuming at round %d", len(closed),
                 rt.recovery["replay_s"], len(closed))
-    return len(closed), open_round, last_active
+    return len(closed), open_round, logged.last_active
 
 
-def resume_open_round(rt: ActorRuntime, lr: LoggedRound, timing: RoundTiming) -> None:
+def resume_open_round(rt: LiveActor, lr: LoggedRound, timing: RoundTiming) -> None:
     """Take the open round's logged payloads as accepted before waiting for the others.
 
     The open round (the crash came while waiting for payloads) has its plan recomputed and

@@ -1,37 +1,28 @@
-"""The Actor process loop: lockstep rounds over a bus, mirroring :func:`sim.episode.run_episode`.
+"""The Actor process: the rounds of :func:`actor.rounds.run_rounds` over a bus.
 
 :func:`run_actor` is transport-free (Zenoh in ``tde actor``, the in-memory hub in tests):
-the simulator's loop plus membership (presence tokens) and a per-round deadline, the
-protocol of ``docs/runtime.md``, "Protocol". The result and the summary are built in
-:mod:`actor.runtime_report`, which also holds :class:`RoundTiming` and :class:`ActorRun`
-(importable from here as before).
+:class:`ActorRuntime` is the round :class:`~actor.rounds.Exchange` with membership
+(presence tokens) and a per-round deadline, the protocol of ``docs/runtime.md``,
+"Protocol", timed on an injected :class:`~common.transport.clock.Clock` (virtual time in
+tests). The summary's additions are built in :mod:`actor.runtime_report`, which also holds
+:class:`RoundTiming` and :class:`ActorRun` (importable from here as before).
 """
 
 from __future__ import annotations
 
 import logging
 import threading
-import time
 from collections.abc import Callable
 from typing import Any
 
 from actor.baseline import uninformed_cost
-from actor.node import ActorLogic, Verdict
+from actor.node import Verdict
 from actor.payload_log import LoggedRound, PayloadLog
-from actor.result import RoundRecord
-from actor.runtime_report import (
-    ActorRun,
-    RoundTiming,
-    UplinkCounts,
-    episode_result,
-    runtime_extras,
-)
-from common.codebook import default_codebook
-from common.codec import PayloadFormat
-from common.grid import Cell
+from actor.replay import replay_rounds, resume_open_round
+from actor.rounds import ActorNode, Exchange, Framing, run_rounds
+from actor.runtime_report import ActorRun, RoundTiming, UplinkCounts, runtime_extras
 from common.messages import (
     ACTOR_PRESENCE_KEY,
-    PLAN_KEY,
     SENSOR_KEY_PREFIX,
     SENSOR_PRESENCE_EXPR,
     PlanMessage,
@@ -41,51 +32,52 @@ from common.messages import (
 from common.methods import method
 from common.mission import Mission
 from common.transport.bus import Bus, Message
-from common.world import World
+from common.transport.clock import Clock, SystemClock
 
 log = logging.getLogger("tde.actor")
 
-Framing = Callable[[str, int], int]
+__all__ = ["ActorRun", "ActorRuntime", "Framing", "RoundTiming", "run_actor"]
 
 
-class ActorRuntime:
-    """One mission as the Actor (use :func:`run_actor`)."""
+class ActorRuntime(Exchange):
+    """One mission as the Actor (use :func:`run_actor`): the rounds' exchange over ``bus``."""
 
     def __init__(self, mission: Mission, bus: Bus, *, stop: threading.Event | None = None,
                  progress: Callable[[dict[str, Any]], None] | None = None,
                  framing: Framing | None = None, poll_s: float = 0.02,
                  payload_log: PayloadLog | None = None,
-                 recovered: list[LoggedRound] | None = None) -> None:
+                 recovered: list[LoggedRound] | None = None,
+                 clock: Clock | None = None) -> None:
         self.mission = mission
         self.bus = bus
         self.stop = stop or threading.Event()
         self.progress = progress
         self.framing = framing
         self.poll_s = poll_s
+        self.clock = clock or SystemClock()
         self.method = method(mission.method, direction=mission.direction)
         self.params = mission.run_params()
         self.grid = mission.grid
-        self.world = World(self.grid, actor_view=self.params.actor_view,
-                           sensor_view=self.params.sensor_view)
         self.ids = mission.sensor_ids
         self.starts = mission.sensor_starts()
-        self.logic = ActorLogic(
-            params=self.params, codebook=default_codebook(),
-            fmt=PayloadFormat.from_params(self.params), map_shape=self.grid.shape,
-            selection=self.method.selection, sensor_starts=dict(self.starts),
-        )
+        self.node = ActorNode.build(self.grid, self.params, self.method, self.starts, bus,
+                                    framing=framing)
+        self.logic = self.node.logic
         self.uplink = bus.subscribe(f"{SENSOR_KEY_PREFIX}/*", capacity=mission.inbox_capacity)
         self.up = UplinkCounts()
         self.timing: list[RoundTiming] = []
         self.membership: list[dict[str, Any]] = []
         self.missing_at_start: list[int] = []
-        self.trajectories: dict[int, list[Cell]] = {s: [] for s in self.ids}
-        self.thetas: dict[int, list[int]] = {s: [] for s in self.ids}
-        self.downlink = [0, 0, 0]  # payload bytes, framing bytes, messages
         self.payload_log = payload_log
         self.recovered = recovered or []
         self.recovery: dict[str, Any] | None = None
         self.replaying = False
+        # the round in progress: membership seen before it, the open round of a log
+        self.alive_before: set[int] = set()
+        self.open_round: LoggedRound | None = None
+        self.round_timing: RoundTiming | None = None
+        self.comm_start: float | None = None
+        self.comm_end: float | None = None
 
     # -- membership ---------------------------------------------------------
     def alive_ids(self) -> set[int]:
@@ -98,12 +90,13 @@ class ActorRuntime:
 
     def wait_join(self) -> None:
         """Wait (bounded) for every configured Sensor's token; go on without the missing ones."""
-        deadline = time.monotonic() + self.mission.join_timeout_s
+        clock = self.clock
+        deadline = clock.now() + self.mission.join_timeout_s
         want = set(self.ids)
-        while not self.stop.is_set() and time.monotonic() < deadline:
+        while not self.stop.is_set() and clock.now() < deadline:
             if want <= self.alive_ids():
                 break
-            time.sleep(0.01)
+            clock.sleep(0.01)
         self.missing_at_start = sorted(want - self.alive_ids())
         if self.missing_at_start and not self.stop.is_set():
             log.warning("actor: starting without Sensors %s (not alive after %.1f s; a "
@@ -113,10 +106,10 @@ class ActorRuntime:
     def _track(self, t: int, before: set[int], now: set[int]) -> None:
         for sid in sorted(now - before):
             self.membership.append({"t": t, "sensor": sid, "event": "joined",
-                                    "at": time.monotonic()})
+                                    "at": self.clock.now()})
             log.info("actor: Sensor %d joined, taken in at round %d", sid, t)
         for sid in sorted(before - now):
-            self._left(t, sid, time.monotonic(), "before")
+            self._left(t, sid, self.clock.now(), "before")
 
     def _left(self, t: int, sid: int, at: float, when: str) -> None:
         self.membership.append({"t": t, "sensor": sid, "event": "left", "at": at})
@@ -195,18 +188,21 @@ class ActorRuntime:
         return sid
 
     def wait_round(self, timing: RoundTiming, published: float) -> None:
+        """Take payloads until every active Sensor's is in, the missing ones are gone, or
+        ``round_deadline_s`` passed since ``published`` (clock seconds)."""
+        clock = self.clock
         pending = set(timing.active) - set(timing.arrivals)  # minus those replayed from the log
         deadline = published + self.mission.round_deadline_s
         while pending and not self.stop.is_set():
-            now = time.monotonic()
+            now = clock.now()
             if now >= deadline:
                 timing.deadline_hit = True
                 log.warning("actor: round %d deadline passed without Sensors %s",
                             timing.t, sorted(pending))
                 break
-            msg = self.uplink.get(timeout=min(self.poll_s, deadline - now))
+            msg = clock.receive(self.uplink, min(self.poll_s, deadline - now))
             if msg is not None:
-                arrived = time.monotonic() - published
+                arrived = clock.now() - published
                 sid, verdict = self.take(msg)
                 if verdict is Verdict.ACCEPTED and sid in pending:
                     pending.discard(sid)
@@ -215,66 +211,75 @@ class ActorRuntime:
             # had already delivered, so a kill and a restart within one round are both seen
             gone = set(timing.active) - timing.dropped.keys() - self.alive_ids()
             if gone:
-                timing.dropped.update({s: time.monotonic() for s in gone})
+                timing.dropped.update({s: clock.now() for s in gone})
                 pending -= gone
-        timing.wait_s = time.monotonic() - published
+        timing.wait_s = clock.now() - published
 
-    # -- rounds -----------------------------------------------------------------
-    def run(self) -> tuple[int, list[RoundRecord], float]:
-        """The round loop; returns (steps, round records, communication wall time)."""
-        logic, p = self.logic, self.params
+    # -- rounds (the Exchange of actor.rounds.run_rounds) -------------------------
+    def _resuming(self, t: int) -> bool:
+        return self.open_round is not None and self.open_round.t == t
+
+    def stopped(self, t: int) -> bool:
+        return self.stop.is_set()
+
+    def active(self, t: int) -> list[int]:
+        """The Sensors whose token is alive, while ``t <= T`` (of an open round: its own)."""
+        alive = self.alive_ids() if t <= self.params.T else set()
+        if self._resuming(t):
+            alive = set(self.open_round.active)  # the plan of this round may be out already
+        elif t <= self.params.T:
+            self._track(t, self.alive_before, alive)
+            self.alive_before = alive
+        return [s for s in self.ids if s in alive]
+
+    def exchange(self, node: ActorNode, plan: PlanMessage, active: list[int]) -> None:
+        """Log the round's start, publish the plan, wait for the round's payloads."""
+        t = plan.t
+        if not active:
+            if self.payload_log is not None and not self._resuming(t):
+                self.payload_log.begin_round(t, [], sync=False)
+            return
+        timing = RoundTiming(t=t, active=active, plan_s=node.plan_s, wait_s=0.0)
+        if self._resuming(t):
+            resume_open_round(self, self.open_round, timing)
+        elif self.payload_log is not None:
+            self.payload_log.begin_round(t, active)  # fsync'd before the plan goes out
+        published = self.clock.now()
+        node.publish_plan(plan, len(active))
+        timing.published_at = published
+        if self.comm_start is None:
+            self.comm_start = published
+        self.wait_round(timing, published)
+        for sid in sorted(self.alive_before & timing.dropped.keys()):
+            self._left(t, sid, timing.dropped[sid], "during")
+            self.alive_before.discard(sid)  # back by the next round: it joins again
+        self.round_timing = timing
+
+    def after_round(self, node: ActorNode, t: int, active: list[int]) -> None:
+        """Keep the round's timing, log its end, report progress."""
+        if active:
+            self.comm_end = self.clock.now()
+            self.timing.append(self.round_timing)
+        if self.payload_log is not None:
+            self.payload_log.end_round(t, self.logic.position, self.logged_counts())
+        self._report(t, active)
+
+    def run(self) -> tuple[int, float]:
+        """Join, replay a recovered log, run the rounds, end the mission; returns
+        (steps, communication wall time in clock seconds)."""
         if self.ids:
             self.wait_join()
-        logic.observe(*self.world.actor_observation(p.start))
-        rounds: list[RoundRecord] = []
-        alive_before: set[int] = set(self.ids) - set(self.missing_at_start)
-        comm_start = comm_end = None
-        t, open_round = 0, None
+        self.node.observe_here()
+        self.alive_before = set(self.ids) - set(self.missing_at_start)
+        t = 0
         if self.recovered:
-            from actor.replay import replay_rounds, resume_open_round
-
-            t, open_round, alive_before = replay_rounds(self, self.recovered, rounds)
-        while not logic.at_goal and t < p.max_actor_steps and not self.stop.is_set():
-            alive = self.alive_ids() if t <= p.T else set()
-            if open_round is not None and open_round.t == t:
-                alive = set(open_round.active)  # the plan of this round may be out already
-            elif t <= p.T:
-                self._track(t, alive_before, alive)
-                alive_before = alive
-            active = [s for s in self.ids if s in alive]
-            rounds.append(RoundRecord(t, logic.position, (), dict(logic.sensor_positions)))
-            t0 = time.perf_counter()
-            plan = logic.plan(t, active)
-            rounds[-1].path = plan.path
-            if active:
-                timing = RoundTiming(t=t, active=active, plan_s=time.perf_counter() - t0,
-                                     wait_s=0.0)
-                if open_round is not None and open_round.t == t:
-                    resume_open_round(self, open_round, timing)
-                elif self.payload_log is not None:
-                    self.payload_log.begin_round(t, active)  # fsync'd before the plan goes out
-                published = self._publish(plan, len(active))
-                timing.published_at = published
-                comm_start = comm_start or published
-                self.wait_round(timing, published)
-                for sid in sorted(alive_before & timing.dropped.keys()):
-                    self._left(t, sid, timing.dropped[sid], "during")
-                    alive_before.discard(sid)  # back by the next round: it joins again
-                self._close_round(t)
-                comm_end = time.monotonic()
-                self.timing.append(timing)
-            elif self.payload_log is not None and not (open_round and open_round.t == t):
-                self.payload_log.begin_round(t, [], sync=False)
-            logic.observe(*self.world.actor_observation(logic.advance()))
-            if self.payload_log is not None:
-                self.payload_log.end_round(t, logic.position, self.logged_counts())
-            self._report(t, active)
-            t += 1
+            t, self.open_round, self.alive_before = replay_rounds(self, self.recovered)
+        t = run_rounds(self.node, self, t=t)
         if self.ids:
             self.end_mission(t)
         self._drain_late()
-        span = (comm_end - comm_start) if comm_start and comm_end else 0.0
-        return t, rounds, span
+        start, end = self.comm_start, self.comm_end
+        return t, (end - start) if start is not None and end is not None else 0.0
 
     def end_mission(self, t: int) -> None:
         """Publish the done plan; wait (bounded) until every Sensor acknowledged by leaving.
@@ -282,34 +287,16 @@ class ActorRuntime:
         A Sensor flushes before it closes, so once its token is gone every payload it
         sent (the one it was still computing when the mission ended included) is here.
         """
-        self.bus.publish(PLAN_KEY, PlanMessage(t=t, path=(), actions={}, done=True).encode())
+        self.node.publish_done(t)
         if self.bus.flush(2.0) is False:
             log.warning("actor: not every peer acknowledged the done plan")
-        deadline = time.monotonic() + self.mission.round_deadline_s
-        while self.alive_ids() and time.monotonic() < deadline:
-            time.sleep(0.005)
+        clock = self.clock
+        deadline = clock.now() + self.mission.round_deadline_s
+        while self.alive_ids() and clock.now() < deadline:
+            clock.sleep(0.005)
         if self.alive_ids():
             log.warning("actor: Sensors %s still present after the done plan",
                         sorted(self.alive_ids()))
-
-    def _publish(self, plan: PlanMessage, receivers: int) -> float:
-        data = plan.encode()
-        published = time.monotonic()
-        self.bus.publish(PLAN_KEY, data)
-        self.count_downlink(data, receivers)
-        return published
-
-    def count_downlink(self, data: bytes, receivers: int) -> None:
-        self.downlink[0] += len(data) * receivers
-        self.downlink[2] += receivers
-        if self.framing is not None:
-            self.downlink[1] += self.framing(PLAN_KEY, len(data)) * receivers
-
-    def _close_round(self, t: int) -> None:
-        for sid, (msg, _ab) in sorted(self.logic.pending.items()):
-            self.thetas[sid].append(int(msg.theta))
-            self.trajectories[sid].append(tuple(msg.position))
-        self.logic.close_round()
 
     def _drain_late(self) -> None:
         """Count what arrived after the last round (the flush made sure it is all here)."""
@@ -329,7 +316,8 @@ def run_actor(mission: Mission, bus: Bus, *, stop: threading.Event | None = None
               progress: Callable[[dict[str, Any]], None] | None = None,
               framing: Framing | None = None, record: bool = True,
               baseline: bool = True, payload_log: PayloadLog | None = None,
-              recovered: list[LoggedRound] | None = None) -> ActorRun:
+              recovered: list[LoggedRound] | None = None,
+              clock: Clock | None = None) -> ActorRun:
     """Run the whole mission as the Actor on ``bus`` (the caller owns and closes it).
 
     Round ``t``, after waiting up to ``join_timeout_s`` for every Sensor's presence token:
@@ -345,13 +333,15 @@ def run_actor(mission: Mission, bus: Bus, *, stop: threading.Event | None = None
     in-process Uninformed run on the same map when ``baseline``, :mod:`actor.baseline`) plus
     ``verdicts``, ``wire``, ``links`` and ``runtime``. With ``payload_log`` every
     accepted payload and round is logged (actor/payload_log.py); ``recovered`` (the
-    rounds of an existing log) are replayed first (actor/replay.py).
+    rounds of an existing log) are replayed first (actor/replay.py). ``clock`` times
+    every wait (default: the system's; :class:`~common.transport.clock.VirtualClock` in
+    tests).
     """
     rt = ActorRuntime(mission, bus, stop=stop, progress=progress, framing=framing,
-                      payload_log=payload_log, recovered=recovered)
+                      payload_log=payload_log, recovered=recovered, clock=clock)
     bus.declare_token(ACTOR_PRESENCE_KEY)
-    steps, rounds, span = rt.run()
-    res = episode_result(rt, steps, rounds, record)
+    steps, span = rt.run()
+    res = rt.node.result(rt.method.name, steps, record=record)
     p = mission.params
     base_cost = uninformed_cost(rt.grid, p) if baseline else None
     summary = {

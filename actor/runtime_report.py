@@ -1,12 +1,12 @@
-"""What an Actor run reports: per-round wall times, uplink counters, the result and summary.
+"""What an Actor run reports beyond ``tde sim``: per-round wall times, uplink counters.
 
 :class:`RoundTiming` (one communicating round's wall times), :class:`UplinkCounts`
-(everything that came in on ``s/*``) and :class:`ActorRun` are the records the round
-loop of :mod:`actor.runtime` fills in; :func:`episode_result` and
-:func:`runtime_extras` turn a finished :class:`~actor.runtime.ActorRuntime` into the
-:class:`~actor.result.EpisodeResult` of ``tde sim`` and the runtime's additions to its
-summary (``verdicts``, ``wire``, ``links``, ``runtime``). Bytes and bits as counted on
-the bus; ``framing`` adds the Zenoh-level bytes. Times in seconds unless named ``_ms``.
+(everything that came in on ``s/*``) and :class:`ActorRun` are the records the rounds of
+:mod:`actor.runtime` fill in; :func:`runtime_extras` turns a finished run (a
+:class:`RunRecords`: what :class:`~actor.runtime.ActorRuntime` keeps) into the runtime's
+additions to the summary (``verdicts``, ``wire``, ``links``, ``runtime``); the result
+itself is :meth:`actor.rounds.ActorNode.result`'s. Bytes and bits as counted on the bus;
+``framing`` adds the Zenoh-level bytes. Times in seconds unless named ``_ms``.
 """
 
 from __future__ import annotations
@@ -14,14 +14,12 @@ from __future__ import annotations
 import statistics
 from collections import Counter
 from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
-from actor.node import Verdict
-from actor.planner import path_cost
-from actor.result import EpisodeResult, RoundRecord
-
-if TYPE_CHECKING:
-    from actor.runtime import ActorRuntime
+from actor.node import ActorLogic, Verdict
+from actor.result import EpisodeResult
+from actor.rounds import ActorNode, Framing
+from common.mission import Mission
 
 
 @dataclass
@@ -62,31 +60,26 @@ class UplinkCounts:
     round_bits: dict[int, dict[int, int]] = field(default_factory=dict)
 
 
-def episode_result(rt: ActorRuntime, steps: int, rounds: list[RoundRecord],
-                   record: bool) -> EpisodeResult:
-    """The run as the simulator's :class:`EpisodeResult` (estimate and bound if ``record``)."""
-    logic, p = rt.logic, rt.params
-    stats = logic.stats
-    return EpisodeResult(
-        method=rt.method.name, goal=p.goal, reached_goal=logic.at_goal,
-        cost=path_cost(rt.grid.values, logic.trajectory, a=p.a, eps=p.eps),
-        steps=steps, actor_path=list(logic.trajectory),
-        bits_per_sensor={s: int(stats.body_bits[s]) for s in rt.ids},
-        sensor_trajectories={s: list(tr) or [rt.starts[s]]
-                             for s, tr in rt.trajectories.items()},
-        sensor_starts=dict(rt.starts), thetas={s: list(v) for s, v in rt.thetas.items()},
-        uplink_bytes=int(sum(stats.payload_bytes.values())),
-        downlink_bytes=rt.downlink[0],
-        rejected=sum(v for k, v in stats.verdicts.items() if k is not Verdict.ACCEPTED),
-        rounds=rounds,
-        estimate=logic.estimate() if record else None,
-        uncertainty=logic.uncertainty() if record else None,
-    )
+class RunRecords(Protocol):
+    """What a finished Actor run kept (:class:`actor.runtime.ActorRuntime` has it all)."""
+
+    mission: Mission
+    ids: list[int]
+    node: ActorNode
+    logic: ActorLogic
+    framing: Framing | None
+    up: UplinkCounts
+    timing: list[RoundTiming]
+    membership: list[dict[str, Any]]
+    missing_at_start: list[int]
+    recovery: dict[str, Any] | None
+    uplink: Any  # its ``dropped``: messages refused by the full inbox
+    stop: Any  # its ``is_set()``: interrupted
 
 
-def runtime_extras(rt: ActorRuntime, span: float) -> dict[str, Any]:
+def runtime_extras(rt: RunRecords, span: float) -> dict[str, Any]:
     """The runtime's additions to the `tde sim` summary (``span``: communication wall s)."""
-    up, dl = rt.up, rt.downlink
+    up, dl = rt.up, rt.node.downlink
     verdicts = {v.value: int(rt.logic.stats.verdicts[v]) for v in Verdict}
     framed = rt.framing is not None
     wire = {
@@ -123,7 +116,7 @@ def runtime_extras(rt: ActorRuntime, span: float) -> dict[str, Any]:
     }
 
 
-def link_use(rt: ActorRuntime, sid: int, span: float) -> dict[str, Any]:
+def link_use(rt: RunRecords, sid: int, span: float) -> dict[str, Any]:
     """Sensor ``sid``'s uplink against its budget: bits received and accepted, and the
     utilisation of its rate (bits / (bit/s * ``span`` s)) and of its bits per round."""
     cfg = rt.mission.link_of(sid)

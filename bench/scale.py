@@ -16,7 +16,6 @@ import multiprocessing
 import resource
 import statistics
 import sys
-import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -80,54 +79,15 @@ def timed_rounds(grid, params, meth, sensor_starts, rounds: int, *, progress: st
                  ) -> tuple[list[float], list[float], Any]:
     """Per round t = 0 .. ``rounds`` - 1 (or to the episode's end): the Actor's seconds
     (plan + close_round) and Sensor 1's (its poll: sense, encode, publish, move), and the
-    Actor. The calls are :func:`sim.episode.run_episode`'s, in its order, timed with
-    ``time.perf_counter``: the Actor's :meth:`actor.node.ActorLogic.plan` (decode of
+    Actor. The rounds are :func:`sim.episode.run_episode`'s (:func:`actor.rounds.run_rounds`), timed
+    with ``time.perf_counter``: the Actor's :meth:`actor.node.ActorLogic.plan` (decode of
     everything received, Eq. (decod_paper); the path, Eq. (path); h_t, W_t, R_t and every
     Sensor's action, Algorithm 1) and :meth:`~actor.node.ActorLogic.close_round`;
     Sensor 1's :meth:`sensor.node.SensorNode.poll` (sense, W_t, Eq. (encoder) over the
     codebook with its decodes, publish, move)."""
-    from common.codebook import default_codebook
-    from common.messages import PLAN_KEY
-    from sim.episode import episode_setup
+    from bench.scale_rounds import run_timed
 
-    es = episode_setup(grid, params, meth, list(sensor_starts), default_codebook())
-    params, world, actor_bus, uplink, nodes, actor = (
-        es.params, es.world, es.actor_bus, es.uplink, es.nodes, es.actor)
-    actor.observe(*world.actor_observation(params.start))
-    actor_s: list[float] = []
-    sensor_s: list[float] = []
-    clock = time.perf_counter
-    t = 0
-    try:
-        while not actor.at_goal and t < params.max_actor_steps and t < rounds:
-            active = [n.logic.sensor_id for n in nodes] if t <= params.T else []
-            t0 = clock()
-            plan = actor.plan(t, active)
-            dt_actor = clock() - t0
-            dt_sensor = 0.0
-            if active:
-                actor_bus.publish(PLAN_KEY, plan.encode())
-                for node in nodes:
-                    t0 = clock()
-                    node.poll()
-                    if node.logic.sensor_id == 1:
-                        dt_sensor = clock() - t0
-                for msg in uplink.drain():
-                    actor.receive(msg.key, msg.payload)
-                t0 = clock()
-                actor.close_round()
-                dt_actor += clock() - t0
-            actor.observe(*world.actor_observation(actor.advance()))
-            actor_s.append(dt_actor)
-            sensor_s.append(dt_sensor)
-            if progress:
-                print(f"{progress} round {t}: Actor {dt_actor:.3f} s, Sensor 1 "
-                      f"{dt_sensor:.3f} s", file=sys.stderr, flush=True)
-            t += 1
-    finally:
-        for bus in [actor_bus, *(n.bus for n in nodes)]:
-            bus.close()
-    return actor_s, sensor_s, actor
+    return run_timed(grid, params, meth, sensor_starts, rounds, progress=progress)
 
 
 def measure(cfg: Config, seed: int, rounds: int, progress: bool = True) -> dict[str, Any]:

@@ -24,7 +24,7 @@ from common.codec import PayloadFormat
 from common.errors import TdeError
 from common.grid import Cell
 from common.messages import PLAN_KEY, MessageError, PlanMessage, sensor_key
-from common.methods import SensorPolicy
+from common.methods import Method, SensorPolicy, square_route
 from common.params import Params
 from common.transport.bus import Bus
 from common.weights import path_weights, task_driven_reward
@@ -81,6 +81,25 @@ class SensorLogic:
         )
         self.view = params.sensor_view
         self.last_round = -1
+
+    @classmethod
+    def for_method(cls, method: Method, sensor_id: int, start: Cell, params: Params,
+                   codebook: Codebook, map_shape: tuple[int, int], *,
+                   thetas: tuple[int, ...] | None = None) -> SensorLogic:
+        """Sensor ``sensor_id`` at ``start`` as ``method`` drives it (every runner builds its
+        Sensors here): its policy, the AS/FI square route from ``start``, and the templates
+        ``thetas`` (default: the method's)."""
+        route = (
+            square_route(start, params.T, map_shape, codebook.window[0], method.direction,
+                         speed=params.sensor_speed)
+            if method.sensor_policy is SensorPolicy.PREDEFINED else ()
+        )
+        return cls(
+            sensor_id=sensor_id, params=params, codebook=codebook,
+            fmt=PayloadFormat.from_params(params), map_shape=map_shape,
+            policy=method.sensor_policy, route=route,
+            thetas=method.thetas if thetas is None else thetas,
+        )
 
     def step(self, plan: PlanMessage, position: Cell, window_values: np.ndarray) -> SensorStep:
         """One round at ``position`` (the body's real position) given the plan of round t.

@@ -30,9 +30,10 @@ from common.messages import (
     sensor_key,
     sensor_presence_key,
 )
-from common.methods import SensorPolicy, method, square_route
+from common.methods import method
 from common.mission import Mission
 from common.transport.bus import Bus, ForwardingBus
+from common.transport.clock import Clock, SystemClock
 from common.transport.link_model import ThrottledBus, TokenBucketLink
 from common.world import BodyError, SimulatedSensorBody, World
 from sensor.node import SensorLogic, SensorNode
@@ -94,20 +95,14 @@ def allowed_thetas(mission: Mission, sensor_id: int, codebook: Codebook) -> tupl
 
 def sensor_logic(mission: Mission, sensor_id: int, codebook: Codebook | None = None
                  ) -> tuple[SensorLogic, Cell]:
-    """Sensor ``sensor_id``'s node logic and start, built as sim.episode.sensor_fleet does."""
+    """Sensor ``sensor_id``'s node logic and start: :meth:`SensorLogic.for_method` with the
+    templates cut to its link budget (:func:`allowed_thetas`)."""
     codebook = codebook or default_codebook()
-    m = method(mission.method, direction=mission.direction)
-    params = mission.run_params()
-    grid = mission.grid
     start = mission.sensor_starts()[sensor_id]
-    route = (square_route(start, params.T, grid.shape, codebook.window[0], m.direction,
-                          speed=params.sensor_speed)
-             if m.sensor_policy is SensorPolicy.PREDEFINED else ())
-    logic = SensorLogic(
-        sensor_id=sensor_id, params=params, codebook=codebook,
-        fmt=PayloadFormat.from_params(params), map_shape=grid.shape,
-        policy=m.sensor_policy, route=route, thetas=allowed_thetas(mission, sensor_id, codebook),
-    )
+    logic = SensorLogic.for_method(
+        method(mission.method, direction=mission.direction), sensor_id, start,
+        mission.run_params(), codebook, mission.grid.shape,
+        thetas=allowed_thetas(mission, sensor_id, codebook))
     return logic, start
 
 
@@ -234,6 +229,7 @@ def run_sensor(
     poll_s: float = 0.05,
     on_ready: Any = None,
     diagnose: Callable[[], Iterable[str]] | None = None,
+    clock: Clock | None = None,
 ) -> SensorReport:
     """Serve the mission as Sensor ``sensor_id`` on ``bus`` with ``body`` until it ends.
 
@@ -254,9 +250,12 @@ def run_sensor(
     ``diagnose()`` (``tde sensor``: a TLS probe of the connect endpoints) is called once,
     in a background thread, when no Actor has appeared for :func:`diagnose_after_s`;
     each line it yields is logged as a warning and kept in ``report.diagnosis``, unless
-    the Actor has appeared by then (the report of a mission that ran has none).
+    the Actor has appeared by then (the report of a mission that ran has none). ``clock``
+    times the waits and the link budget (default: the system's; a
+    :class:`~common.transport.clock.VirtualClock` in tests).
     """
     stop = stop or threading.Event()
+    clock = clock or SystemClock()
     if logic is None:
         logic, _ = sensor_logic(mission, sensor_id)
     report = SensorReport(sensor_id=sensor_id, thetas_allowed=list(logic.encoder.thetas))
@@ -266,7 +265,7 @@ def run_sensor(
     inner: Bus = bus
     if link_cfg.throttled:
         shaper = TokenBucketLink(link_cfg.budget())  # type: ignore[arg-type]
-        throttled = ThrottledBus(bus, {sensor_key(sensor_id): shaper}, time.monotonic)
+        throttled = ThrottledBus(bus, {sensor_key(sensor_id): shaper}, clock.now)
         inner = throttled
     metered = _MeteredBus(inner)
     node = SensorNode(logic, metered, body)
@@ -277,7 +276,7 @@ def run_sensor(
         on_ready()
     try:
         report.outcome = _serve(mission, bus, node, metered, throttled, report, stop, poll_s,
-                                diagnose)
+                                diagnose, clock)
     finally:
         if throttled is not None:
             throttled.flush(2.0)
@@ -329,27 +328,29 @@ def _join(thread: threading.Thread, stop: threading.Event, timeout: float) -> No
 
 def _serve(mission: Mission, bus: Bus, node: SensorNode, metered: _MeteredBus,
            throttled: ThrottledBus | None, report: SensorReport, stop: threading.Event,
-           poll_s: float, diagnose: Callable[[], Iterable[str]] | None = None) -> str:
+           poll_s: float, diagnose: Callable[[], Iterable[str]] | None,
+           clock: Clock) -> str:
     sid = node.logic.sensor_id
     actor_seen = False
-    began = lost_since = time.monotonic()  # not seen yet counts as lost since start
+    began = lost_since = clock.now()  # not seen yet counts as lost since start
     probe: threading.Thread | None = None
     while not stop.is_set():
-        msg = node.plans.get(timeout=poll_s)
+        msg = clock.receive(node.plans, poll_s)
         if msg is None:
             if bus.alive(ACTOR_PRESENCE_KEY):
                 actor_seen, lost_since = True, None
                 continue
-            lost_since = lost_since or time.monotonic()
+            if lost_since is None:
+                lost_since = clock.now()
             if (diagnose is not None and not actor_seen
-                    and time.monotonic() - began > diagnose_after_s(mission)):
+                    and clock.now() - began > diagnose_after_s(mission)):
                 probe = threading.Thread(
                     target=_diagnosis, name=f"sensor{sid}-diagnosis", daemon=True,
                     args=(sid, diagnose, report, lambda: bus.alive(ACTOR_PRESENCE_KEY)))
                 probe.start()
                 diagnose = None
             limit = mission.actor_lost_s if actor_seen else mission.join_timeout_s
-            if time.monotonic() - lost_since > limit:
+            if clock.now() - lost_since > limit:
                 log.warning("sensor %d: %s for %.1f s; stopping", sid,
                             "the Actor has been gone" if actor_seen else "no Actor", limit)
                 if probe is not None:  # its findings belong in the report

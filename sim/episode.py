@@ -20,15 +20,14 @@ import numpy as np
 
 from actor.diagnosis import RoundDiagnosis, diagnose_round
 from actor.node import ActorLogic
-from actor.planner import path_cost
-from actor.result import EpisodeResult, RoundRecord
+from actor.result import EpisodeResult
+from actor.rounds import ActorNode, Exchange, run_rounds
 from common.codebook import Codebook, default_codebook
-from common.codec import PayloadFormat
 from common.grid import Cell, GridMap
-from common.messages import PLAN_KEY, PlanMessage
-from common.methods import Method, SensorPolicy, square_route
+from common.messages import PlanMessage
+from common.methods import Method
 from common.params import Params
-from common.transport.bus import InMemoryHub
+from common.transport.bus import Inbox, InMemoryHub
 from common.world import SimulatedSensorBody, World
 from sensor.node import SensorLogic, SensorNode
 
@@ -38,42 +37,35 @@ def sensor_fleet(
     starts: Sequence[Cell],
 ) -> list[tuple[SensorLogic, Cell]]:
     """Node logic for Sensors 1..n at ``starts`` (ids start at 1), as ``method`` drives them."""
-    fmt = PayloadFormat.from_params(params)
-    view = codebook.window[0]
-    fleet = []
-    for i, start in enumerate(starts, start=1):
-        route = (
-            square_route(start, params.T, grid.shape, view, method.direction,
-                         speed=params.sensor_speed)
-            if method.sensor_policy is SensorPolicy.PREDEFINED else ()
-        )
-        logic = SensorLogic(
-            sensor_id=i, params=params, codebook=codebook, fmt=fmt, map_shape=grid.shape,
-            policy=method.sensor_policy, route=route, thetas=method.thetas,
-        )
-        fleet.append((logic, start))
-    return fleet
+    return [(SensorLogic.for_method(method, i, start, params, codebook, grid.shape), start)
+            for i, start in enumerate(starts, start=1)]
 
 
 @dataclass
 class EpisodeSetup:
     """One in-process episode before its first round: the world, the in-memory bus, the
-    Sensors' nodes and the Actor's node logic (what every in-process runner starts from)."""
+    Sensors' nodes and the Actor's node (what every in-process runner starts from)."""
 
     params: Params  # with the method's transmit_variance
     world: World
     hub: InMemoryHub
-    actor_bus: object
-    uplink: object
+    uplink: Inbox
     nodes: list[SensorNode]
-    actor: ActorLogic
+    node: ActorNode
+
+    @property
+    def actor(self) -> ActorLogic:
+        return self.node.logic
+
+    def close(self) -> None:
+        for bus in [self.node.bus, *(n.bus for n in self.nodes)]:
+            bus.close()
 
 
 def episode_setup(grid: GridMap, params: Params, method: Method, starts: Sequence[Cell],
                   codebook: Codebook) -> EpisodeSetup:
     """The world, bus, Sensor nodes at ``starts`` and Actor of one episode of ``method``."""
     params = params.replace(transmit_variance=method.transmit_variance)
-    fmt = PayloadFormat.from_params(params)
     world = World(grid, actor_view=params.actor_view, sensor_view=params.sensor_view,
                   sensor_speed=params.sensor_speed)
     hub = InMemoryHub()
@@ -83,12 +75,71 @@ def episode_setup(grid: GridMap, params: Params, method: Method, starts: Sequenc
         SensorNode(logic, hub.bus(f"sensor{logic.sensor_id}"), SimulatedSensorBody(world, start))
         for logic, start in sensor_fleet(method, params, codebook, grid, list(starts))
     ]
-    actor = ActorLogic(
-        params=params, codebook=codebook, fmt=fmt, map_shape=grid.shape,
-        selection=method.selection,
-        sensor_starts={n.logic.sensor_id: n.body.position() for n in nodes},
-    )
-    return EpisodeSetup(params, world, hub, actor_bus, uplink, nodes, actor)
+    node = ActorNode.build(grid, params, method,
+                           {n.logic.sensor_id: n.body.position() for n in nodes}, actor_bus,
+                           codebook=codebook)
+    return EpisodeSetup(params, world, hub, uplink, nodes, node)
+
+
+class InProcessExchange(Exchange):
+    """The in-memory round: the plan goes out, every Sensor handles it in turn (sense,
+    encode, publish, move), the Actor takes every payload waiting. Sensors take part in
+    rounds ``t <= T`` (so each sends ``T + 1`` payloads); the done plan ends them."""
+
+    def __init__(self, setup: EpisodeSetup) -> None:
+        self.setup = setup
+        self.ids = [n.logic.sensor_id for n in setup.nodes]
+
+    def active(self, t: int) -> list[int]:
+        return list(self.ids) if t <= self.setup.params.T else []
+
+    def sensor_positions(self, node: ActorNode) -> dict[int, Cell]:
+        return {n.logic.sensor_id: n.body.position() for n in self.setup.nodes}
+
+    def exchange(self, node: ActorNode, plan: PlanMessage, active: list[int]) -> None:
+        if not active:
+            return
+        node.publish_plan(plan, len(active))
+        for sensor in self.setup.nodes:
+            sensor.poll()
+        for msg in self.setup.uplink.drain():
+            self.take(node, msg.key, msg.payload, plan.t)
+
+    def take(self, node: ActorNode, key: str, payload: bytes, t: int) -> None:
+        """One payload of round ``t`` reaches the Actor (sim.link_budget filters here)."""
+        node.logic.receive(key, payload)
+
+    def finish(self, node: ActorNode, t: int) -> None:
+        """After the last round: the done plan to Sensors still within their T rounds."""
+        if self.setup.nodes and t <= self.setup.params.T:
+            node.publish_done(t)
+            for sensor in self.setup.nodes:
+                sensor.poll()
+
+
+class Diagnosis:
+    """Each round's plan against the true map (:func:`actor.diagnosis.diagnose_round`)."""
+
+    def __init__(self, grid: GridMap, node: ActorNode) -> None:
+        self.grid, self.node = grid, node
+        self.rounds: list[RoundDiagnosis] = []
+        self.misled: set[int] = set()
+        self.hidden: set[int] = set()
+
+    def __call__(self, t: int, plan: PlanMessage) -> None:
+        actor, p = self.node.logic, self.node.params
+        rd, bad, hid = diagnose_round(
+            t, actor.path, actor.plan_values, self.grid.values, actor.sensor_informed(),
+            p.goal, a=p.a, eps=p.eps, connectivity=p.connectivity)
+        self.rounds.append(rd)
+        self.misled.update(bad.tolist())
+        self.hidden.update(hid.tolist())
+
+    def fields(self) -> dict:
+        """The result's diagnosis fields."""
+        return {"diagnosis": self.rounds,
+                "misled_cells": np.array(sorted(self.misled), dtype=np.int64),
+                "hidden_cells": np.array(sorted(self.hidden), dtype=np.int64)}
 
 
 def run_episode(
@@ -108,67 +159,15 @@ def run_episode(
     codebook = codebook or default_codebook()
     starts = list(sensor_starts) if method.name != "uninformed" else []
     setup = episode_setup(grid, params, method, starts, codebook)
-    params, world, actor_bus, uplink, nodes, actor = (
-        setup.params, setup.world, setup.actor_bus, setup.uplink, setup.nodes, setup.actor)
-    actor.observe(*world.actor_observation(params.start))
-    downlink = 0
-    rounds: list[RoundRecord] = []
-    diags: list[RoundDiagnosis] = []
-    misled, hidden = set(), set()
-    t = 0
-    while not actor.at_goal and t < params.max_actor_steps:
-        active = [n.logic.sensor_id for n in nodes] if t <= params.T else []
-        plan = actor.plan(t, active)
-        if record:
-            rounds.append(RoundRecord(t, actor.position, plan.path,
-                                      {n.logic.sensor_id: n.body.position() for n in nodes}))
-        if diagnose:
-            rd, bad, hid = diagnose_round(
-                t, actor.path, actor.plan_values, grid.values, actor.sensor_informed(),
-                params.goal, a=params.a, eps=params.eps, connectivity=params.connectivity)
-            diags.append(rd)
-            misled.update(bad.tolist())
-            hidden.update(hid.tolist())
-        if active:
-            data = plan.encode()
-            actor_bus.publish(PLAN_KEY, data)
-            downlink += len(data) * len(nodes)
-            for node in nodes:
-                node.poll()
-            for msg in uplink.drain():
-                actor.receive(msg.key, msg.payload)
-            actor.close_round()
-        actor.observe(*world.actor_observation(actor.advance()))
-        t += 1
-    if nodes and t <= params.T:
-        actor_bus.publish(PLAN_KEY, PlanMessage(t=t, path=(), actions={}, done=True).encode())
-        for node in nodes:
-            node.poll()
-    for bus in [actor_bus, *(n.bus for n in nodes)]:
-        bus.close()
-    stats = actor.stats
-    return EpisodeResult(
-        method=method.name,
-        goal=params.goal,
-        reached_goal=actor.at_goal,
-        cost=path_cost(grid.values, actor.trajectory, a=params.a, eps=params.eps),
-        steps=t,
-        actor_path=list(actor.trajectory),
-        bits_per_sensor={n.logic.sensor_id: int(stats.body_bits[n.logic.sensor_id])
-                         for n in nodes},
-        # where each Sensor sensed, one cell per payload: what the Actor of the distributed
-        # runtime knows from the payload headers (the move after the last one is not seen)
-        sensor_trajectories={n.logic.sensor_id: [st.position for st in n.steps]
-                             or [n.body.trajectory[0]] for n in nodes},
-        sensor_starts={n.logic.sensor_id: n.body.trajectory[0] for n in nodes},
-        thetas={n.logic.sensor_id: [s.theta for s in n.steps] for n in nodes},
-        uplink_bytes=int(sum(stats.payload_bytes.values())),
-        downlink_bytes=downlink,
-        rejected=sum(v for k, v in stats.verdicts.items() if k.value != "accepted"),
-        rounds=rounds,
-        estimate=actor.estimate() if record else None,
-        uncertainty=actor.uncertainty() if record else None,
-        diagnosis=diags,
-        misled_cells=np.array(sorted(misled), dtype=np.int64) if diagnose else None,
-        hidden_cells=np.array(sorted(hidden), dtype=np.int64) if diagnose else None,
-    )
+    node, exchange = setup.node, InProcessExchange(setup)
+    diagnosis = Diagnosis(grid, node) if diagnose else None
+    node.observe_here()
+    t = run_rounds(node, exchange, record=record, on_plan=diagnosis)
+    exchange.finish(node, t)
+    setup.close()
+    # where each Sensor sensed, one cell per payload: what the Actor of the distributed
+    # runtime knows from the payload headers (the move after the last one is not seen)
+    sensors = {n.logic.sensor_id: ([st.position for st in n.steps] or [n.body.trajectory[0]],
+                                   [st.theta for st in n.steps]) for n in setup.nodes}
+    return node.result(method.name, t, record=record, sensors=sensors,
+                       **(diagnosis.fields() if diagnosis else {}))

@@ -16,14 +16,15 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from actor.planner import path_cost
+from actor.rounds import ActorNode, run_rounds
 from common.codebook import default_codebook
 from common.codec import HEADER_BYTES
 from common.grid import Cell, GridMap
-from common.messages import PLAN_KEY
+from common.messages import PlanMessage
 from common.methods import method
 from common.params import Params
 from common.transport.link_model import LinkBudget, TokenBucketLink
-from sim.episode import episode_setup
+from sim.episode import EpisodeSetup, InProcessExchange, episode_setup
 from sim.metrics import cost_ratios, mean_ci95
 
 
@@ -63,7 +64,7 @@ class LinkEpisode:
 
 def run_link_episode(grid: GridMap, params: Params, starts: Sequence[Cell], setup: LinkSetup,
                      *, method_name: str = "tde") -> LinkEpisode:
-    """:func:`sim.episode.run_episode`'s loop with each Sensor's payloads through its bucket.
+    """:func:`sim.episode.run_episode`'s rounds with each Sensor's payloads through its bucket.
 
     Round ``t`` starts at ``tau_t = t * round_s``: the Actor moves one cell per round, and
     a round lasts ``round_s`` (the move), at least as long as the Actor waits. Every
@@ -71,36 +72,37 @@ def run_link_episode(grid: GridMap, params: Params, starts: Sequence[Cell], setu
     offered to its bucket at ``tau_t``, and the departure time ``d`` decides
     (:func:`_on_time`).
     """
-    m = method(method_name)
-    es = episode_setup(grid, params, m, list(starts), default_codebook())
-    params, world, actor_bus, uplink, nodes, actor = (
-        es.params, es.world, es.actor_bus, es.uplink, es.nodes, es.actor)
-    budget = setup.budget()
-    links = {f"s/{n.logic.sensor_id}": TokenBucketLink(budget, clock=lambda: 0.0)
-             for n in nodes} if budget else {}
-    actor.observe(*world.actor_observation(params.start))
-    counts = {"offered_bits": 0, "rounds": 0, "on_time": 0, "late": 0, "dropped": 0}
-    t = 0
-    while not actor.at_goal and t < params.max_actor_steps:
-        active = [n.logic.sensor_id for n in nodes] if t <= params.T else []
-        plan = actor.plan(t, active)
-        if active:
-            counts["rounds"] += 1
-            actor_bus.publish(PLAN_KEY, plan.encode())
-            for node in nodes:
-                node.poll()
-            for msg in uplink.drain():
-                if _on_time(links.get(msg.key), len(msg.payload), t, setup, counts):
-                    actor.receive(msg.key, msg.payload)
-            actor.close_round()
-        actor.observe(*world.actor_observation(actor.advance()))
-        t += 1
-    for bus in [actor_bus, *(n.bus for n in nodes)]:
-        bus.close()
+    es = episode_setup(grid, params, method(method_name), list(starts), default_codebook())
+    exchange = _LinkExchange(es, setup)
+    es.node.observe_here()
+    t = run_rounds(es.node, exchange, record=False)
+    es.close()
+    actor = es.actor
     return LinkEpisode(
         reached_goal=actor.at_goal,
-        cost=path_cost(grid.values, actor.trajectory, a=params.a, eps=params.eps),
-        steps=t, bits=int(sum(actor.stats.body_bits.values())), **counts)
+        cost=path_cost(grid.values, actor.trajectory, a=es.params.a, eps=es.params.eps),
+        steps=t, bits=int(sum(actor.stats.body_bits.values())), **exchange.counts)
+
+
+class _LinkExchange(InProcessExchange):
+    """The in-memory round, each payload admitted only if its bucket delivers it in time."""
+
+    def __init__(self, es: EpisodeSetup, setup: LinkSetup) -> None:
+        super().__init__(es)
+        budget = setup.budget()
+        self.links = {f"s/{n.logic.sensor_id}": TokenBucketLink(budget, clock=lambda: 0.0)
+                      for n in es.nodes} if budget else {}
+        self.link_setup = setup
+        self.counts = {"offered_bits": 0, "rounds": 0, "on_time": 0, "late": 0, "dropped": 0}
+
+    def exchange(self, node: ActorNode, plan: PlanMessage, active: list[int]) -> None:
+        if active:
+            self.counts["rounds"] += 1
+        super().exchange(node, plan, active)
+
+    def take(self, node: ActorNode, key: str, payload: bytes, t: int) -> None:
+        if _on_time(self.links.get(key), len(payload), t, self.link_setup, self.counts):
+            node.logic.receive(key, payload)
 
 
 def _on_time(link: TokenBucketLink | None, nbytes: int, t: int, setup: LinkSetup,

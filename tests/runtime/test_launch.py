@@ -140,57 +140,6 @@ def test_garbage_forged_and_unknown_senders_never_change_the_mission() -> None:
     assert s["runtime"]["unknown_sender"] > 0 and s["runtime"]["receive_errors"] == 0
 
 
-def test_a_sensor_that_leaves_is_dropped_and_one_that_joins_is_taken_in() -> None:
-    m = Mission(seed=1, round_deadline_s=30.0).override(sensors=2, sets=("T=30",))
-    hub = InMemoryHub()
-    reports: dict = {"stop2": threading.Event()}
-    threads = [start_sensor(hub, m, s, reports) for s in m.sensor_ids]
-    events: list[dict] = []
-    restarted: list[threading.Thread] = []
-
-    def progress(info: dict) -> None:
-        events.append(info)
-        if info["t"] == 4:
-            reports["stop2"].set()  # Sensor 2 leaves (its bus closes, its token goes)
-            threads[1].join(5)
-        if info["t"] == 12:
-            reports.pop("stop2")
-            restarted.append(start_sensor(hub, m, 2, reports))
-
-    t0 = time.monotonic()
-    run = run_actor(m, hub.bus("actor"), baseline=False, progress=progress)
-    for th in [threads[0], *restarted]:
-        th.join(10)
-    s = run.summary
-    left = [e for e in s["runtime"]["membership"] if e["event"] == "left"]
-    joined = [e for e in s["runtime"]["membership"] if e["event"] == "joined"]
-    assert [(e["sensor"], e["t"]) for e in left] == [(2, 5)]
-    assert [e["sensor"] for e in joined] == [2] and 13 <= joined[0]["t"] <= 30
-    assert s["links"]["1"]["accepted_messages"] == 31
-    # rounds 0-4, then every round from the one it joined (or, when its subscription beat
-    # its token to the Actor, already the round before: that payload is accepted too)
-    assert s["links"]["2"]["accepted_messages"] - (5 + 31 - joined[0]["t"]) in (0, 1)
-    assert s["runtime"]["deadline_misses"] == 0 and time.monotonic() - t0 < 60
-    assert [e["active"] for e in events[5:joined[0]["t"]]] == [1] * (joined[0]["t"] - 5)
-
-
-def test_a_sensor_gives_up_without_an_actor_and_when_the_actor_is_lost() -> None:
-    m = Mission(join_timeout_s=0.3, actor_lost_s=0.3).override(sensors=1)
-    hub = InMemoryHub()
-    reports: dict = {}
-    t0 = time.monotonic()
-    start_sensor(hub, m, 1, reports).join(10)
-    assert reports[1].outcome == "actor_lost" and 0.3 <= time.monotonic() - t0 < 5
-    fake_actor = hub.bus("actor")
-    fake_actor.declare_token("l/a")
-    th = start_sensor(hub, m, 1, reports)
-    time.sleep(0.6)  # longer than both limits: the Actor is there, so the Sensor stays
-    assert th.is_alive()
-    fake_actor.close()  # the Actor vanishes without a done plan
-    th.join(10)
-    assert reports[1].outcome == "actor_lost"
-
-
 def test_a_sensor_without_an_actor_diagnoses_once_and_keeps_the_finding(caplog) -> None:
     """``diagnose`` (tde sensor: the TLS probe) runs once, after half the join timeout here,
     in the background; its lines are logged and land in the report even when the Sensor

@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from actor.rounds import run_rounds
 from common.codebook import default_codebook
 from common.grid import GridMap, window_fits
-from common.messages import PLAN_KEY
 from common.methods import SENSOR_START_RADIUS, draw_sensor_starts, method, square_route
 from common.params import Params
 from common.world import BodyError, SimulatedSensorBody, World, episode_starts
-from sim.episode import episode_setup, run_episode
+from sim.episode import InProcessExchange, episode_setup, run_episode
 
 PARAMS = Params(start=(2, 4), goal=(17, 4), T=10)
 
@@ -71,37 +71,39 @@ def test_episode_starts_use_the_start_radius() -> None:
 # -- whole episodes -------------------------------------------------------------------
 
 
+class CheckingPredictions(InProcessExchange):
+    """The in-memory round, asserting after the payloads are in that the Actor's position of
+    each Sensor for the next round is where the Sensor's body went (with central selection;
+    otherwise the Actor moves it by STAY: the payload header's cell). Rounds t <= T only."""
+
+    def __init__(self, es, m) -> None:
+        super().__init__(es)
+        self.m = m
+
+    def stopped(self, t: int) -> bool:
+        return t > self.setup.params.T
+
+    def exchange(self, node, plan, active) -> None:
+        actor = node.logic
+        predicted = dict(actor.sensor_positions)  # from u^s_t, before any payload
+        sensed = {n.logic.sensor_id: n.body.position() for n in self.setup.nodes}
+        super().exchange(node, plan, active)
+        for n in self.setup.nodes:
+            sid, now = n.logic.sensor_id, n.body.position()
+            if self.m.selection is not None:  # the Actor chose the move: it knows where it leads
+                assert actor.sensor_positions[sid] == predicted[sid] == now, plan.t
+            else:  # the Sensor chose (own, predefined): the Actor knows the header's cell
+                assert actor.sensor_positions[sid] == sensed[sid], plan.t
+
+
 def run_checking_predictions(grid: GridMap, params: Params, name: str, starts):
-    """sim.episode.run_episode's loop, asserting after every round that the Actor's
-    position of each Sensor for the next round is where the Sensor's body went (with
-    central selection; otherwise the Actor moves it by STAY: the payload header's cell)."""
+    """sim.episode.run_episode's rounds (actor.rounds.run_rounds) with the predictions checked."""
     m = method(name)
     es = episode_setup(grid, params, m, starts, default_codebook())
-    params, world, actor_bus, uplink, nodes, actor = (
-        es.params, es.world, es.actor_bus, es.uplink, es.nodes, es.actor)
-    actor.observe(*world.actor_observation(params.start))
-    ids = [n.logic.sensor_id for n in nodes]
-    t = 0
-    while not actor.at_goal and t <= params.T:
-        plan = actor.plan(t, ids)
-        predicted = dict(actor.sensor_positions)  # from u^s_t, before any payload
-        sensed = {n.logic.sensor_id: n.body.position() for n in nodes}
-        actor_bus.publish(PLAN_KEY, plan.encode())
-        for node in nodes:
-            node.poll()
-        for msg in uplink.drain():
-            actor.receive(msg.key, msg.payload)
-        actor.close_round()
-        for n in nodes:
-            sid, now = n.logic.sensor_id, n.body.position()
-            if m.selection is not None:  # the Actor chose the move: it knows where it leads
-                assert actor.sensor_positions[sid] == predicted[sid] == now, t
-            else:  # the Sensor chose (own, predefined): the Actor knows the header's cell
-                assert actor.sensor_positions[sid] == sensed[sid], t
-        actor.observe(*world.actor_observation(actor.advance()))
-        t += 1
-    assert all(n.rejected == 0 for n in nodes)
-    return {n.logic.sensor_id: n.body.trajectory for n in nodes}
+    es.node.observe_here()
+    run_rounds(es.node, CheckingPredictions(es, m), record=False)
+    assert all(n.rejected == 0 for n in es.nodes)
+    return {n.logic.sensor_id: n.body.trajectory for n in es.nodes}
 
 
 @pytest.mark.parametrize(("name", "speed", "ell"), [
