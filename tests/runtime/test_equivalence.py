@@ -1,8 +1,11 @@
 """The runtime gives exactly the in-process simulator's mission: path, cost, bits.
 
-In-process (the runtime loops as threads over the in-memory hub) for every
-method; then as real processes over Zenoh (``tde launch``), with and without
-MAVLink vehicles in lockstep, against ``tde sim`` with the same config and seed.
+The rounds are one loop (:func:`actor.rounds.run_rounds`), so what is compared here is
+what surrounds it: the runtime's exchange (membership, deadline, counters) and the
+Sensor's process loop, over the in-memory hub for every method; the same over real Zenoh
+sessions (the transport: every plan and payload through zenoh); then as real processes
+over Zenoh (``tde launch``), with and without MAVLink vehicles in lockstep, against ``tde
+sim`` with the same config and seed.
 """
 
 from __future__ import annotations
@@ -31,9 +34,12 @@ SAME = ("actor_path", "cost", "steps", "bits_total", "bits_per_sensor", "uplink_
         "downlink_bytes", "rejected", "sensor_starts", "reached_goal", "path_length")
 
 
-def run_in_process(mission: Mission):
-    """Actor (this thread) and Sensors (threads), each on its own bus of one in-memory hub."""
-    hub = InMemoryHub()
+def run_in_process(mission: Mission, buses=None):
+    """Actor (this thread) and Sensors (threads), each on its own bus: ``buses[0]`` the
+    Actor's and ``buses[i]`` Sensor i's (default: one in-memory hub)."""
+    if buses is None:
+        hub = InMemoryHub()
+        buses = [hub.bus("actor"), *(hub.bus(f"sensor{s}") for s in mission.sensor_ids)]
     p = mission.run_params()
     world = World(mission.grid, actor_view=p.actor_view, sensor_view=p.sensor_view,
                   sensor_speed=p.sensor_speed)
@@ -41,14 +47,14 @@ def run_in_process(mission: Mission):
 
     def sensor(sid: int) -> None:
         logic, start = sensor_logic(mission, sid)
-        bus = hub.bus(f"sensor{sid}")
+        bus = buses[sid]
         reports[sid] = run_sensor(mission, sid, bus, SimulatedBody(world, start), logic=logic)
         bus.close()
 
     threads = [threading.Thread(target=sensor, args=(s,), daemon=True) for s in mission.sensor_ids]
     for th in threads:
         th.start()
-    run = run_actor(mission, hub.bus("actor"), baseline=False)
+    run = run_actor(mission, buses[0], baseline=False)
     for th in threads:
         th.join(10)
     assert not any(th.is_alive() for th in threads)
@@ -78,6 +84,24 @@ def test_in_process_runtime_equals_run_episode(name, sensors, ell) -> None:
         assert run.summary[key] == ref[key], key
     assert all(r.outcome == "done" for r in reports.values())
     assert run.summary["verdicts"]["accepted"] == len(mission.sensor_ids) * (mission.params.T + 1)
+
+
+@pytest.mark.zenoh
+@pytest.mark.parametrize(("name", "sensors"), [("tde", 2), ("fi", 1)])
+def test_the_runtime_over_zenoh_sessions_equals_run_episode(name, sensors) -> None:
+    """The same, each party on its own Zenoh session (one process, loopback ports)."""
+    from tests.runtime.test_zenoh_bus import mesh
+
+    mission = Mission(method=name, seed=5, map_size=(32, 32), round_deadline_s=30.0).override(
+        sensors=sensors, ell=2, sets=("T=6", "start=[3, 14]", "goal=[22, 25]"))
+    with mesh(sensors + 1) as buses:
+        run, reports = run_in_process(mission, buses)
+    ref = reference(mission).summary()
+    for key in SAME:
+        assert run.summary[key] == ref[key], key
+    assert all(r.outcome == "done" for r in reports.values())
+    assert run.summary["verdicts"]["accepted"] == sensors * (mission.params.T + 1)
+    assert run.summary["runtime"]["deadline_misses"] == 0
 
 
 def test_measured_payload_bits_equal_the_codec_formula() -> None:
