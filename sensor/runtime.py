@@ -233,41 +233,29 @@ def run_sensor(
 ) -> SensorReport:
     """Serve the mission as Sensor ``sensor_id`` on ``bus`` with ``body`` until it ends.
 
-    The steps: build the node logic as :func:`sim.episode.sensor_fleet` does for this id
-    (same method, route, templates) unless ``logic`` is given; apply the mission's link
-    budget for ``s/<id>`` through :class:`common.transport.link_model.ThrottledBus` (with
-    ``fit_templates`` the encoder only considers templates whose payload can pass it);
-    declare the presence token ``l/s/<id>`` after subscribing to the plans (so an Actor
-    that sees the token reaches the subscriber), then handle each plan with
-    :meth:`SensorNode.handle` (sense, encode, publish, move). It stops on the Actor's done
-    plan, on ``stop`` (SIGINT/SIGTERM in the CLI), when the Actor's token ``l/a`` has been
-    gone for ``actor_lost_s``, or when no Actor appeared within ``join_timeout_s``. A
-    round's compute time is the wall time from taking the plan out of the inbox to handing
-    the payload to the bus (``tde bench round`` subtracts it).
+    Node logic from :func:`sensor_logic` unless ``logic`` is given; the uplink ``s/<id>``
+    through the mission's link budget (:func:`_shaped_uplink`); the presence token
+    ``l/s/<id>`` declared after subscribing to the plans (an Actor that sees it reaches
+    the subscriber); then each plan is handled by :meth:`SensorNode.handle` (sense,
+    encode, publish, move). It stops on the done plan, on ``stop`` (SIGINT/SIGTERM), when
+    the Actor's token ``l/a`` has been gone ``actor_lost_s``, or when no Actor came within
+    ``join_timeout_s``. A round's compute time: from taking the plan out of the inbox to
+    handing the payload to the bus, wall seconds (``tde bench round`` subtracts it).
 
-    The caller owns (and closes) ``bus``; everything published here, held or queued, is
-    flushed before returning. ``on_ready()`` is called once the presence token is out.
-    ``diagnose()`` (``tde sensor``: a TLS probe of the connect endpoints) is called once,
-    in a background thread, when no Actor has appeared for :func:`diagnose_after_s`;
-    each line it yields is logged as a warning and kept in ``report.diagnosis``, unless
-    the Actor has appeared by then (the report of a mission that ran has none). ``clock``
-    times the waits and the link budget (default: the system's; a
-    :class:`~common.transport.clock.VirtualClock` in tests).
+    The caller owns (and closes) ``bus``; everything published here is flushed before
+    returning. ``on_ready()`` is called once the token is out. ``diagnose()`` (``tde
+    sensor``: a TLS probe) runs once, in a background thread, when no Actor has appeared
+    for :func:`diagnose_after_s`; its lines are logged and kept in ``report.diagnosis``
+    unless the Actor appeared meanwhile. ``clock`` times the waits and the link budget
+    (default: the system's; a :class:`~common.transport.clock.VirtualClock` in tests).
     """
     stop = stop or threading.Event()
     clock = clock or SystemClock()
     if logic is None:
         logic, _ = sensor_logic(mission, sensor_id)
     report = SensorReport(sensor_id=sensor_id, thetas_allowed=list(logic.encoder.thetas))
-    link_cfg = mission.link_of(sensor_id)
-    shaper: TokenBucketLink | None = None
-    throttled: ThrottledBus | None = None
-    inner: Bus = bus
-    if link_cfg.throttled:
-        shaper = TokenBucketLink(link_cfg.budget())  # type: ignore[arg-type]
-        throttled = ThrottledBus(bus, {sensor_key(sensor_id): shaper}, clock.now)
-        inner = throttled
-    metered = _MeteredBus(inner)
+    shaper, throttled = _shaped_uplink(mission, sensor_id, bus, clock)
+    metered = _MeteredBus(throttled or bus)
     node = SensorNode(logic, metered, body)
     bus.declare_token(sensor_presence_key(sensor_id))
     log.info("sensor %d: ready (%s policy, templates %s)", sensor_id, logic.policy,
@@ -285,12 +273,21 @@ def run_sensor(
     report.rejected_plans = node.rejected
     report.stale_plans = node.stale
     if shaper is not None:
-        c = shaper.counters()
-        report.link = {**asdict(c), "budget": asdict(link_cfg)}
+        report.link = {**asdict(shaper.counters()), "budget": asdict(mission.link_of(sensor_id))}
     report.wire = _wire_counts(bus, node.key)
     if isinstance(body, VehicleBody):
         report.vehicle = body.report()
     return report
+
+
+def _shaped_uplink(mission: Mission, sensor_id: int, bus: Bus, clock: Clock
+                   ) -> tuple[TokenBucketLink | None, ThrottledBus | None]:
+    """The token bucket of ``s/<id>`` and the bus through it, when its link is throttled."""
+    link_cfg = mission.link_of(sensor_id)
+    if not link_cfg.throttled:
+        return None, None
+    shaper = TokenBucketLink(link_cfg.budget(), clock=clock.now)  # type: ignore[arg-type]
+    return shaper, ThrottledBus(bus, {sensor_key(sensor_id): shaper}, clock.now)
 
 
 #: Seconds without any Actor before a Sensor diagnoses its links (``diagnose``).
