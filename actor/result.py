@@ -1,8 +1,8 @@
 """What an episode produced: :class:`RoundRecord` per round and the :class:`EpisodeResult`.
 
 The same records for the in-process simulator (:func:`sim.episode.run_episode`) and the
-Actor's runtime (:func:`actor.runtime_report.episode_result`): ``tde sim`` and ``tde
-actor`` report one shape, and the figures draw either.
+Actor's runtime, assembled in one place (:meth:`actor.rounds.ActorNode.result`): ``tde
+sim`` and ``tde actor`` report one shape, and the figures draw either.
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """The Sensor process loop: :class:`~sensor.node.SensorNode` on a bus, until the mission ends.
 
 :func:`run_sensor` is transport-free (any :class:`~common.transport.bus.Bus`: Zenoh in
-``tde sensor``, the in-memory hub in tests) and builds the node logic exactly as
-:func:`sim.episode.sensor_fleet` does, so a lossless distributed run gives the in-process
-result bit for bit. Bodies: :class:`common.world.SimulatedSensorBody` (direct kinematics) or
+``tde sensor``, the in-memory hub in tests) and builds the node logic as every runner
+does (:meth:`~sensor.node.SensorLogic.for_method`), so a lossless distributed run gives
+the in-process result bit for bit. Bodies: :class:`common.world.SimulatedSensorBody` (direct kinematics) or
 :class:`VehicleBody`, a MAVLink copter through :class:`~sensor.vehicle_link.VehicleLink`
 (lockstep: deterministic).
 """
