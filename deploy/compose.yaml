@@ -10,11 +10,13 @@
 # here and a SAN of the Actor's certificate (make_certs.sh always adds DNS:<name>). Each
 # Sensor gets its own certificate mounted as /etc/tde/tls/sensor.crt; its CN sensor-<id>
 # is what the Actor's access control lets publish on s/<id>, and nothing else.
-# Relative paths are relative to this file (deploy/).
+# Relative paths are relative to this file (deploy/). Three variables override the
+# defaults (`make container-test` sets them to its own throwaway image and folders):
+#   TDE_IMAGE (localhost/tde:latest), TDE_TLS (./tls/out), TDE_RUNS (../runs/compose).
 name: tde
 
 x-tde: &tde
-  image: localhost/tde:latest
+  image: ${TDE_IMAGE:-localhost/tde:latest}
   build:
     context: ..
     dockerfile: deploy/Containerfile
@@ -34,10 +36,10 @@ services:
     volumes:
       - &mission ./mission.toml:/etc/tde/mission.toml:ro
       - &zenoh ./security:/etc/tde/zenoh:ro
-      - &ca ./tls/out/ca.crt:/etc/tde/tls/ca.crt:ro
-      - ./tls/out/actor.crt:/etc/tde/tls/actor.crt:ro
-      - ./tls/out/actor.key:/etc/tde/tls/actor.key:ro
-      - ../runs/compose:/var/lib/tde/run
+      - &ca ${TDE_TLS:-./tls/out}/ca.crt:/etc/tde/tls/ca.crt:ro
+      - ${TDE_TLS:-./tls/out}/actor.crt:/etc/tde/tls/actor.crt:ro
+      - ${TDE_TLS:-./tls/out}/actor.key:/etc/tde/tls/actor.key:ro
+      - ${TDE_RUNS:-../runs/compose}:/var/lib/tde/run
 
   sensor-1:
     <<: *tde
@@ -48,8 +50,8 @@ services:
       - *mission
       - *zenoh
       - *ca
-      - ./tls/out/sensor-1.crt:/etc/tde/tls/sensor.crt:ro
-      - ./tls/out/sensor-1.key:/etc/tde/tls/sensor.key:ro
+      - ${TDE_TLS:-./tls/out}/sensor-1.crt:/etc/tde/tls/sensor.crt:ro
+      - ${TDE_TLS:-./tls/out}/sensor-1.key:/etc/tde/tls/sensor.key:ro
 
   sensor-2:
     <<: *tde
@@ -60,8 +62,8 @@ services:
       - *mission
       - *zenoh
       - *ca
-      - ./tls/out/sensor-2.crt:/etc/tde/tls/sensor.crt:ro
-      - ./tls/out/sensor-2.key:/etc/tde/tls/sensor.key:ro
+      - ${TDE_TLS:-./tls/out}/sensor-2.crt:/etc/tde/tls/sensor.crt:ro
+      - ${TDE_TLS:-./tls/out}/sensor-2.key:/etc/tde/tls/sensor.key:ro
 
   sensor-3:
     <<: *tde
@@ -72,5 +74,5 @@ services:
       - *mission
       - *zenoh
       - *ca
-      - ./tls/out/sensor-3.crt:/etc/tde/tls/sensor.crt:ro
-      - ./tls/out/sensor-3.key:/etc/tde/tls/sensor.key:ro
+      - ${TDE_TLS:-./tls/out}/sensor-3.crt:/etc/tde/tls/sensor.crt:ro
+      - ${TDE_TLS:-./tls/out}/sensor-3.key:/etc/tde/tls/sensor.key:ro
