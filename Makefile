@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test install lint bench clean
+.PHONY: demo test install lint bench clean container-test
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +23,11 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
+
+# Build deploy/Containerfile and run the container missions (root and podman; skips
+# with one line when they are missing). docs/deployment.md, "Containers".
+container-test: $(STAMP)
+	$(BIN)/python -m deploy.container
 
 bench: $(STAMP)
 	$(BIN)/tde bench decoder
