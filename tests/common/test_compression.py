@@ -1,4 +1,4 @@
-"""compress (o = A^theta x, eq:variance), place, and the uniform Quantiser."""
+"""compress (o = A^theta x, Eq. (variance)), place, and the uniform Quantiser."""
 
 from __future__ import annotations
 
@@ -75,7 +75,7 @@ def test_two_d_window_accepted():
 
 
 def _slow_compress(x: np.ndarray, t: Template) -> tuple[np.ndarray, np.ndarray]:
-    """eq:variance from the dense A^theta, term by term."""
+    """Eq. (variance) from the dense A^theta, term by term."""
     A = t.matrix().toarray()
     o = A @ x
     V = np.array([sum(A[i, j] * (x[j] - o[i]) ** 2 for j in range(x.size)) for i in range(t.k)])
