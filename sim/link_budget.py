@@ -70,7 +70,7 @@ def run_link_episode(grid: GridMap, params: Params, starts: Sequence[Cell], setu
     a round lasts ``round_s`` (the move), at least as long as the Actor waits. Every
     active Sensor answers the plan at once: its payload (8 x bytes, header included) is
     offered to its bucket at ``tau_t``, and the departure time ``d`` decides
-    (:func:`_on_time`).
+    (:func:`payload_on_time`).
     """
     es = episode_setup(grid, params, method(method_name), list(starts), default_codebook())
     exchange = _LinkExchange(es, setup)
@@ -101,12 +101,12 @@ class _LinkExchange(InProcessExchange):
         super().exchange(node, plan, active)
 
     def take(self, node: ActorNode, key: str, payload: bytes, t: int) -> None:
-        if _on_time(self.links.get(key), len(payload), t, self.link_setup, self.counts):
+        if payload_on_time(self.links.get(key), len(payload), t, self.link_setup, self.counts):
             node.logic.receive(key, payload)
 
 
-def _on_time(link: TokenBucketLink | None, nbytes: int, t: int, setup: LinkSetup,
-             counts: dict[str, int]) -> bool:
+def payload_on_time(link: TokenBucketLink | None, nbytes: int, t: int, setup: LinkSetup,
+                    counts: dict[str, int]) -> bool:
     """Offer one payload at the start of round ``t``; count it as on time, late or dropped.
 
     On time (``d - tau_t <= deadline_s``): the Actor uses it in round ``t``. Later: LATE

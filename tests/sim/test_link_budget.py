@@ -19,7 +19,7 @@ from common.mission import Mission
 from common.transport.link_model import LinkBudget, TokenBucketLink
 from common.world import episode_starts
 from sim.episode import run_episode
-from sim.link_budget import LinkSetup, _on_time, run_link_budget, run_link_episode
+from sim.link_budget import LinkSetup, payload_on_time, run_link_budget, run_link_episode
 
 SMALL = ["--map-size", "32", "--start", "3,14", "--goal", "22,25", "--set", "T=6"]
 
@@ -48,7 +48,7 @@ def test_hand_worked_bucket_on_time_late_dropped() -> None:
     link = TokenBucketLink(LinkBudget(rate_bps=1000, burst_bits=200, max_delay_s=0.06))
     counts = {"offered_bits": 0, "on_time": 0, "late": 0, "dropped": 0}
     nbytes = 150 // 8 + 1  # 19 B = 152 bits
-    got = [_on_time(link, nbytes, t, setup, counts) for t in range(4)]
+    got = [payload_on_time(link, nbytes, t, setup, counts) for t in range(4)]
     # t=0: 200 tokens, leaves at once. t=1 (0.1 s): 48 + 100 = 148 < 152: leaves at
     # 0.104 s, 4 ms late < 10 ms: on time. t=2 (0.2 s): 0 + 96 = 96: waits 56 ms > 10 ms:
     # late (queued). t=3 (0.3 s): 0 tokens at 0.256 s, 44 at 0.3 s: waits 108 ms > 60 ms:
