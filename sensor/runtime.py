@@ -3,9 +3,9 @@
 :func:`run_sensor` is transport-free (any :class:`~common.transport.bus.Bus`: Zenoh in
 ``tde sensor``, the in-memory hub in tests) and builds the node logic as every runner
 does (:meth:`~sensor.node.SensorLogic.for_method`), so a lossless distributed run gives
-the in-process result bit for bit. Bodies: :class:`common.world.SimulatedSensorBody` (direct kinematics) or
-:class:`VehicleBody`, a MAVLink copter through :class:`~sensor.vehicle_link.VehicleLink`
-(lockstep: deterministic).
+the in-process result bit for bit. Bodies: :class:`common.world.SimulatedSensorBody`
+(direct kinematics) or :class:`VehicleBody`, a MAVLink copter through
+:class:`~sensor.vehicle_link.VehicleLink` (lockstep: deterministic).
 """
 
 from __future__ import annotations

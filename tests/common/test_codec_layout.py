@@ -1,4 +1,4 @@
-"""The bit-exact codec (eq:bit_abstr): bit counts, hand-built payloads, round trips, encoding
+"""The bit-exact codec (Eq. (bit_abstr)): bit counts, hand-built payloads, round trips, encoding
 errors and placing a message on the map."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The codec (eq:bit_abstr) on untrusted bytes: truncations, bad headers, padding, random and
+"""The codec (Eq. (bit_abstr)) on untrusted bytes: truncations, bad headers, padding, random and
 mutated payloads only ever raise CodecError."""
 
 from __future__ import annotations

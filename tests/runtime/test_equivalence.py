@@ -105,7 +105,8 @@ def test_the_runtime_over_zenoh_sessions_equals_run_episode(name, sensors) -> No
 
 
 def test_measured_payload_bits_equal_the_codec_formula() -> None:
-    """Every byte the Sensors handed to the bus arrived; 8 x bytes = header + Eq. (bit_abstr) bits."""
+    """Every byte the Sensors handed to the bus arrived; 8 x bytes = header + Eq. (bit_abstr)
+    bits."""
     mission = Mission(seed=2).override(sensors=3, sets=("T=8", "lambda_per_cell=0.001"))
     run, reports = run_in_process(mission)
     s = run.summary
