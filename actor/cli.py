@@ -18,9 +18,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from common.argtypes import make_out_dir, rounds
-from common.lifecycle import install_stop, setup_logging
-from common.runtime_args import (
+from common.cli.argtypes import make_out_dir, rounds
+from common.cli.lifecycle import install_stop, setup_logging
+from common.cli.runtime_args import (
     add_mission_arguments,
     add_zenoh_arguments,
     load_cli_mission,

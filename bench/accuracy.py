@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from common.argtypes import nonneg_int, pos_int
+from common.cli.argtypes import nonneg_int, pos_int
 from common.decoding import ActiveSet, active_set_newton, clarabel_calls, kkt_residuals
 from common.maps import default_map
 from common.methods import method

@@ -18,7 +18,7 @@ import statistics
 import sys
 import time
 
-from common.argtypes import nonneg_int, pos_int
+from common.cli.argtypes import nonneg_int, pos_int
 from common.decoding import CLARABEL_SETTINGS, solver_clock
 from common.grid import Cell, GridMap
 from common.maps import default_map

@@ -73,8 +73,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def measure(args: argparse.Namespace, workdir: Path) -> dict[str, Any]:
+    from common.cli.runtime_args import mission_argv
     from common.mission import Mission
-    from common.runtime_args import mission_argv
     from sim.launch import Launch, LaunchError, run_launch
 
     ns = argparse.Namespace(config=None, seed=args.seed, sensors=args.sensors, method="tde",

@@ -20,7 +20,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
-from common.argtypes import nonneg_int, pos_int
+from common.cli.argtypes import nonneg_int, pos_int
 
 #: Target wall time of one 256 x 256 / 16-Sensor round (Actor + one Sensor), seconds.
 TARGET_S = 1.0

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from common.lifecycle import run_parsed
+from common.cli.lifecycle import run_parsed
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -18,16 +18,16 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from common.argtypes import cell, make_out_dir
-from common.errors import TdeError
-from common.lifecycle import install_stop, setup_logging
-from common.runtime_args import (
+from common.cli.argtypes import cell, make_out_dir
+from common.cli.lifecycle import install_stop, setup_logging
+from common.cli.runtime_args import (
     add_mission_arguments,
     add_zenoh_arguments,
     load_cli_mission,
     open_bus,
     ready_line,
 )
+from common.errors import TdeError
 
 log = logging.getLogger("tde.runtime")
 

@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from common.argtypes import cells, nonneg_int, pos_int, rounds
+from common.cli.argtypes import cells, nonneg_int, pos_int, rounds
 from common.errors import UserError
 from common.grid import GridMap
 from common.params import Params

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from common.argtypes import make_out_dir, rounds
+from common.cli.argtypes import make_out_dir, rounds
 from common.errors import TdeError, UserError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -263,7 +263,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from common.runtime_args import add_mission_arguments
+    from common.cli.runtime_args import add_mission_arguments
 
     add_mission_arguments(p)
     p.add_argument("--vehicles", action="store_true",
@@ -280,7 +280,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from actor.cli import summary_line
-    from common.runtime_args import load_cli_mission, mission_argv
+    from common.cli.runtime_args import load_cli_mission, mission_argv
 
     mission = load_cli_mission(args)  # fail on bad input before starting anything
     if args.vehicles or mission.vehicles.enabled:

@@ -7,7 +7,7 @@ import json
 import math
 import sys
 
-from common.argtypes import pos_float
+from common.cli.argtypes import pos_float
 
 
 def _rates(text: str) -> list[float]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from common.argtypes import cell, make_out_dir, map_size, unit_float
+from common.cli.argtypes import cell, make_out_dir, map_size, unit_float
 from common.errors import UserError
 from common.grid import GridMap
 from common.params import Params, load_params

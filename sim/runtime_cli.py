@@ -12,7 +12,7 @@ import argparse
 import sys
 
 from actor import cli as actor_cli
-from common.lifecycle import run_parsed
+from common.cli.lifecycle import run_parsed
 from sensor import cli as sensor_cli
 from sim import launch
 

@@ -23,7 +23,7 @@ PACKAGES = ("common", "actor", "sensor", "sim", "bench", "deploy")
 
 # (layer, module patterns): the first layer whose pattern matches a module is its layer
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
-    ("common.cli", ("common.argtypes", "common.lifecycle", "common.runtime_args")),
+    ("common.cli", ("common.cli.argtypes", "common.cli.lifecycle", "common.cli.runtime_args")),
     ("common.decoding", ("common.decoding", "common.decoding.*")),
     ("common.mavlink", ("common.mavlink", "common.mavlink.*")),
     ("common.transport", ("common.transport", "common.transport.*")),

@@ -173,7 +173,7 @@ def build_config(sysid: int, s: dict[str, Any]) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from common.lifecycle import install_stop
+    from common.cli.lifecycle import install_stop
     from sim.vehicle.mavlink_vehicle import Vehicle, WallClock
 
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,

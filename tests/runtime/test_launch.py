@@ -207,7 +207,7 @@ def test_a_diagnosis_that_ends_after_the_actor_came_is_dropped() -> None:
 def test_a_flood_of_bad_payloads_does_not_flood_the_log() -> None:
     import logging
 
-    from common.lifecycle import RateLimit
+    from common.cli.lifecycle import RateLimit
 
     f = RateLimit(first=3, every=100)
     recs = [logging.LogRecord("actor.node", logging.WARNING, __file__, 1, "bad %r", ("x",), None)

@@ -256,7 +256,7 @@ class ZenohBus(Bus):
     def listening_locators(self, timeout: float = 2.0) -> list[str]:
         """The locators this session listens on, as bound (port 0 resolved), from the admin space.
 
-        Needs ``adminspace/enabled: true`` in the config (:func:`common.runtime_args.open_bus`
+        Needs ``adminspace/enabled: true`` in the config (:func:`common.cli.runtime_args.open_bus`
         sets it when a listen endpoint has port 0); zenoh-python 1.10 has no other way to
         ask. Raises :class:`ZenohBusError` if the admin space does not answer.
         """
