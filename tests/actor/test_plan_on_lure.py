@@ -24,12 +24,24 @@ import pytest
 
 from actor.node import ActorLogic
 from actor.planner import path_cost
+from actor.rounds import ActorNode, Exchange, run_rounds
 from common.codebook import default_codebook
 from common.codec import PayloadFormat
 from common.constraints import Abstraction
 from common.grid import GridMap
 from common.params import Params
 from common.world import World
+
+
+def walk_alone(actor: ActorLogic, world: World) -> list:
+    """The Actor's walk on what it knows (no Sensors): the rounds of
+    :func:`actor.rounds.run_rounds` from its start to the goal."""
+    node = ActorNode(actor, world)
+    node.observe_here()
+    run_rounds(node, Exchange(), record=False)
+    assert actor.at_goal
+    return actor.trajectory
+
 
 H, W = 10, 13
 START, GOAL = (1, 0), (1, 12)
@@ -61,15 +73,11 @@ def _walk(mode: str, informed: bool) -> tuple[float, list, tuple]:
         ab = _window_mean()
         actor.decoder.add(ab)
         actor.covered[ab.cells] = True
-    actor.observe(*world.actor_observation(START))
-    first = None
-    for t in range(p.max_actor_steps):
-        if actor.at_goal:
-            break
-        actor.plan(t, [])
-        first = first or actor.path
-        actor.observe(*world.actor_observation(actor.advance()))
+    node = ActorNode(actor, world)
+    node.observe_here()
+    run_rounds(node, Exchange())
     assert actor.at_goal
+    first = node.rounds[0].path
     return path_cost(grid.values, actor.trajectory, a=p.a, eps=p.eps), actor.trajectory, first
 
 
@@ -125,14 +133,7 @@ def _corridor_walk(mode: str, informed: bool) -> list:
                                       mean=np.array([vals.mean()]),
                                       variance=np.array([vals.var()])))
         actor.covered[cells] = True
-    actor.observe(*world.actor_observation(p.start))
-    for t in range(p.max_actor_steps):
-        if actor.at_goal:
-            break
-        actor.plan(t, [])
-        actor.observe(*world.actor_observation(actor.advance()))
-    assert actor.at_goal
-    return actor.trajectory
+    return walk_alone(actor, world)
 
 
 @pytest.mark.parametrize("mode", ["decode", "calibrated", "floor", "warn"])
@@ -182,14 +183,7 @@ def _detour_walk(mode: str, informed: bool) -> list:
             actor.decoder.add(Abstraction(theta=1, cells=cells, group=np.arange(49),
                                           mean=np.zeros(49), variance=np.zeros(49)))
             actor.covered[cells] = True
-    actor.observe(*world.actor_observation(p.start))
-    for t in range(p.max_actor_steps):
-        if actor.at_goal:
-            break
-        actor.plan(t, [])
-        actor.observe(*world.actor_observation(actor.advance()))
-    assert actor.at_goal
-    return actor.trajectory
+    return walk_alone(actor, world)
 
 
 @pytest.mark.parametrize("mode", ["decode", "floor", "interval", "interval-clip"])

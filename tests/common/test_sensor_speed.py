@@ -18,6 +18,7 @@ from common.action_selector import (
 )
 from common.params import ConfigError, Params, load_params
 from common.weights import path_weights, task_driven_reward
+from tests.common.mdp_helpers import policy_iteration
 
 S = SensorAction
 G = 0.9
@@ -154,22 +155,6 @@ def test_overlapping_rewards_state_by_state() -> None:
 # -- an independent slow formulation -------------------------------------------------
 
 
-def policy_values(r: np.ndarray, T: np.ndarray, gamma: float) -> np.ndarray:
-    """V* of the deterministic MDP by policy iteration with linear solves."""
-    n = len(r)
-    policy = np.zeros(n, dtype=int)
-    for _ in range(10 * n + 10):
-        P = np.zeros((n, n))
-        P[np.arange(n), T[np.arange(n), policy]] = 1.0
-        V = np.linalg.solve(np.eye(n) - gamma * P, r)
-        q = V[T]
-        better = q.max(axis=1) > q[np.arange(n), policy] + 1e-12
-        if not better.any():
-            return V
-        policy = np.where(better, q.argmax(axis=1), policy)
-    raise AssertionError("policy iteration did not converge")
-
-
 def slow_select(R, positions, *, ell, view, speed, greedy, old_rule=False):
     """Algorithm 1 with loops and sets. ``old_rule``: the unit-move implementation before
     sensor_speed (states within Chebyshev l, Overlapping on the states already considered)."""
@@ -194,7 +179,7 @@ def slow_select(R, positions, *, ell, view, speed, greedy, old_rule=False):
         deltas = [(0, 0), (-speed, 0), (speed, 0), (0, -speed), (0, speed)]
         T = np.array([[idx.get((r + dr, c + dc), idx[r, c]) for dr, dc in deltas]
                       for r, c in states])
-        score = rew if greedy else policy_values(rew, T, G)
+        score = rew if greedy else policy_iteration(rew, T, G)
         q = score[T[idx[r0, c0]]]
         out.append(SensorAction(int(np.flatnonzero(q >= q.max() - 1e-9)[0])))
         claimed |= set(states)
