@@ -66,13 +66,16 @@ def test_calibrated_prices_unknown_cells_at_the_sensed_mean():
         assert y4.tolist() == x4.tolist()
 
 
+# six cells: seen free (0.1), undecided mean 0.3, proved free (0.02), proved wall (0.95),
+# undecided mean 0.7 (a wall by xhat), and one no data touch (0.5): xhat, lower, upper, sensed
+SIX = (np.array([[0.1, 0.3, 0.02, 0.95, 0.7, 0.5]]),
+       np.array([[0.1, 0.0, 0.0, 0.9, 0.0, 0.0]]),
+       np.array([[0.1, 1.0, 0.04, 1.0, 1.0, 1.0]]),
+       np.array([[False, True, True, True, True, False]]))
+
+
 def test_warn_never_prices_sensor_data_below_the_prior():
-    # cells: seen free (0.1), undecided mean 0.3, proved free (0.02), proved wall (0.95),
-    # undecided mean 0.7 (a wall by xhat), and one no data touch (0.5)
-    x = np.array([[0.1, 0.3, 0.02, 0.95, 0.7, 0.5]])
-    lower = np.array([[0.1, 0.0, 0.0, 0.9, 0.0, 0.0]])
-    upper = np.array([[0.1, 1.0, 0.04, 1.0, 1.0, 1.0]])
-    sensed = np.array([[False, True, True, True, True, False]])
+    x, lower, upper, sensed = SIX
     y = plan_values("warn", x, lower, upper, eps=EPS, sensed=sensed)
     assert y.tolist() == [[0.1, 0.5, 0.5, 0.95, 0.7, 0.5]]
     with pytest.raises(ValueError, match="sensed"):
@@ -84,10 +87,7 @@ def test_warn_never_prices_sensor_data_below_the_prior():
 
 def test_proven_keeps_only_proved_walls():
     # the cells of the warn test: only the proved wall (lower 0.9 > eps) keeps its xhat
-    x = np.array([[0.1, 0.3, 0.02, 0.95, 0.7, 0.5]])
-    lower = np.array([[0.1, 0.0, 0.0, 0.9, 0.0, 0.0]])
-    upper = np.array([[0.1, 1.0, 0.04, 1.0, 1.0, 1.0]])
-    sensed = np.array([[False, True, True, True, True, False]])
+    x, lower, upper, sensed = SIX
     y = plan_values("proven", x, lower, upper, eps=EPS, sensed=sensed)
     assert y.tolist() == [[0.1, 0.5, 0.5, 0.95, 0.5, 0.5]]
     with pytest.raises(ValueError, match="sensed"):
