@@ -41,6 +41,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_map_arguments(e)
     e.add_argument("--sims", type=pos_int, default=100, help="episodes (default 100)")
     e.add_argument("--workers", type=pos_int, default=2, help="worker processes (default 2)")
+    from sim.cluster import cluster_address
+
+    e.add_argument("--cluster", type=cluster_address, metavar="tcp://HOST:8786|local:N",
+                   help="run the episodes on a Dask cluster (its scheduler's address; local:N: "
+                   "N local Dask workers) instead of --workers; the same results; needs "
+                   "pip install 'tde[cluster]' (docs/deployment.md)")
     e.add_argument("--seed", type=nonneg_int, default=0)
     e.add_argument("--out", type=Path, default=Path("runs/experiment"))
     e.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -105,6 +111,7 @@ def run_experiment(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from common import figures
+    from sim.cluster import executor_for
     from sim.experiments import SCENARIOS, markdown_table, run_scenario
 
     if args.scenario == "link-budget":
@@ -127,11 +134,12 @@ def run_experiment(args: argparse.Namespace) -> int:
 
     out = args.out
     diagnoses: list[dict] | None = [] if args.diagnose else None
-    with PartialRuns(out / "runs.partial.csv") as keep:
+    with executor_for(args.cluster) as executor, PartialRuns(out / "runs.partial.csv") as keep:
         try:
             rows, summary = run_scenario(scenario, grid, params, sims=args.sims, seed=args.seed,
                                          workers=args.workers, progress=progress, on_run=keep,
-                                         pairs=args.pairs == "random", diagnoses=diagnoses)
+                                         pairs=args.pairs == "random", diagnoses=diagnoses,
+                                         executor=executor)
         finally:
             bar.close()  # before PartialRuns says what it kept
     if diagnoses is not None:
@@ -212,7 +220,8 @@ def run_config(args: argparse.Namespace, grid: GridMap, params: Params) -> dict:
     return {"command": ["tde", *getattr(args, "argv", sys.argv[1:])],
             "scenario": args.scenario, "sims": args.sims, "seed": args.seed,
             "workers": args.workers, "map": grid.source,
-            "map_shape": list(grid.shape), "params": asdict(params), "tde_version": tde_version}
+            "map_shape": list(grid.shape), "params": asdict(params), "tde_version": tde_version,
+            **({"cluster": args.cluster} if getattr(args, "cluster", None) else {})}
 
 
 def _sensor_count(args: argparse.Namespace) -> int:

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from actor.planner import plan_path
+from common.codebook import Codebook, default_codebook
 from common.errors import UserError
 from common.grid import GridMap
 from common.methods import method
@@ -71,6 +72,10 @@ SCENARIOS = {
 }
 
 
+#: Runs ``fn(shared, task)`` for every task somewhere, calling ``on_result(index, result)``
+#: as each ends (sim.cluster.DaskExecutor); the order does not matter (merge_directions).
+Executor = Callable[[Callable, Sequence[tuple], tuple, Callable[[int, dict], None]], None]
+
 _WORKER: dict = {}
 
 
@@ -86,15 +91,26 @@ def _init_pool_worker(values: np.ndarray, source: str, params: Params) -> None:
 
 
 def _run_task(task: tuple) -> dict:
+    return _run_one(_WORKER["grid"], _WORKER["params"], task)
+
+
+def _run_shared(shared: tuple, task: tuple) -> dict:
+    """A task on an executor's worker (sim.cluster): ``shared`` is (values, source,
+    params, codebook), sent to the workers once."""
+    values, source, params, codebook = shared
+    return _run_one(GridMap(values, source=source), params, task, codebook)
+
+
+def _run_one(grid: GridMap, params: Params, task: tuple, codebook: Codebook | None = None
+             ) -> dict:
     variant, direction, i, starts, pair, diagnose = task
-    grid, params = _WORKER["grid"], _WORKER["params"]
     if pair is not None:
         params = params.replace(start=pair[0], goal=pair[1])
     if variant.n_sensors is not None:
         starts = starts[: variant.n_sensors]
     res = run_episode(grid, params.replace(ell=variant.ell),
                       method(variant.method, direction=direction or "cw"), starts,
-                      diagnose=diagnose)
+                      codebook=codebook, diagnose=diagnose)
     row = {
         "method": variant.label, "direction": direction, "sim": i,
         "reached_goal": res.reached_goal, "cost": res.cost, "steps": res.steps,
@@ -105,9 +121,7 @@ def _run_task(task: tuple) -> dict:
     if pair is not None:  # only then: the fixed-pair CSVs keep their columns
         row.update(start=f"{pair[0][0]},{pair[0][1]}", goal=f"{pair[1][0]},{pair[1][1]}")
     if diagnose:  # taken out of the row by _map (it is no CSV column)
-        from common.codebook import default_codebook
-
-        d = res.diagnosis_summary(None, default_codebook())
+        d = res.diagnosis_summary(None, codebook or default_codebook())
         d["templates"] = {sid: {"counts": v["counts"]} for sid, v in d["templates"].items()}
         row["diagnosis"] = {k: v for k, v in d.items() if k != "rounds"}
     return row
@@ -125,15 +139,18 @@ def run_scenario(
     on_run: Callable[[dict], None] | None = None,
     pairs: bool = False,
     diagnoses: list[dict] | None = None,
+    executor: Executor | None = None,
 ) -> tuple[list[dict], dict]:
     """Run every variant on ``sims`` episodes; returns (per-episode rows, summary).
     ``on_run`` gets each episode run's raw row as it ends (one per square direction).
     ``pairs``: each episode draws its own start and goal (:mod:`sim.pairs`).
     ``diagnoses``: a list that gets each run's diagnosis (actor.diagnosis, without the
-    per-round lists), keyed by method, direction and sim."""
+    per-round lists), keyed by method, direction and sim. ``executor``: where the runs go
+    instead of the local pool (sim.cluster.DaskExecutor); the results are the same."""
     if pairs:
         return _run_pairs(scenario, grid, params, sims=sims, seed=seed, workers=workers,
-                          progress=progress, on_run=on_run, diagnoses=diagnoses)
+                          progress=progress, on_run=on_run, diagnoses=diagnoses,
+                          executor=executor)
     uninformed = run_episode(grid, params, method("uninformed"))
     c_max = uninformed.cost
     if not c_max > 0:  # before the episodes: r_cost = C / C_max would be undefined
@@ -146,7 +163,7 @@ def run_scenario(
         starts = episode_starts(seed, i, scenario.n_sensors, grid, params)
         for v in scenario.variants:
             tasks.extend((v, d, i, starts, None, diagnoses is not None) for d in v.directions)
-    raw = _map(tasks, grid, params, workers, progress, on_run, diagnoses)
+    raw = _map(tasks, grid, params, workers, progress, on_run, diagnoses, executor)
     rows = merge_directions(raw, scenario, sims)
     return rows, summarise(rows, scenario, c_max, uninformed.reached_goal, c_opt=c_opt)
 
@@ -155,8 +172,8 @@ UNINFORMED = Variant("Uninformed", "uninformed")
 
 
 def _run_pairs(scenario: Scenario, grid: GridMap, params: Params, *, sims: int, seed: int,
-               workers: int, progress, on_run,
-               diagnoses: list[dict] | None = None) -> tuple[list[dict], dict]:
+               workers: int, progress, on_run, diagnoses: list[dict] | None = None,
+               executor: Executor | None = None) -> tuple[list[dict], dict]:
     """:func:`run_scenario` with a start and goal per episode (sim.pairs): every episode
     has its own Uninformed run, C_max(i), and best path, C_opt(i); r_cost averages
     C(i) / C_max(i) (Eq. (time_ratio) with the episode's own C_max)."""
@@ -171,7 +188,7 @@ def _run_pairs(scenario: Scenario, grid: GridMap, params: Params, *, sims: int, 
         tasks.append((UNINFORMED, "", i, [], pair, False))
         for v in scenario.variants:
             tasks.extend((v, d, i, starts, pair, diagnoses is not None) for d in v.directions)
-    raw = _map(tasks, grid, params, workers, progress, on_run, diagnoses)
+    raw = _map(tasks, grid, params, workers, progress, on_run, diagnoses, executor)
     base = {r["sim"]: r for r in raw if r["method"] == UNINFORMED.label}
     bad = [i for i, r in sorted(base.items()) if not r["cost"] > 0]
     if bad:
@@ -201,8 +218,20 @@ def full_knowledge_cost(grid: GridMap, params: Params) -> float:
     return float(best.cost)
 
 
-def _map(tasks, grid, params, workers, progress, on_run=None, diagnoses=None) -> list[dict]:
+def _map(tasks, grid, params, workers, progress, on_run=None, diagnoses=None,
+         executor=None) -> list[dict]:
     out: list[dict] = []
+    if executor is not None:
+        def take(_k: int, row: dict) -> None:
+            out.append(_take_diagnosis(row, diagnoses))
+            if on_run:
+                on_run(row)
+            if progress:
+                progress(len(out), len(tasks))
+
+        shared = (np.asarray(grid.values), grid.source, params, default_codebook())
+        executor(_run_shared, tasks, shared, take)
+        return out
     workers = min(workers, len(tasks))  # no idle processes
     if workers <= 1:
         _init_worker(grid.values, grid.source, params)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 from actor.planner import path_cost
 from actor.rounds import ActorNode, run_rounds
-from common.codebook import default_codebook
+from common.codebook import Codebook, default_codebook
 from common.codec import HEADER_BYTES
 from common.grid import Cell, GridMap
 from common.messages import PlanMessage
@@ -63,7 +63,8 @@ class LinkEpisode:
 
 
 def run_link_episode(grid: GridMap, params: Params, starts: Sequence[Cell], setup: LinkSetup,
-                     *, method_name: str = "tde") -> LinkEpisode:
+                     *, method_name: str = "tde", codebook: Codebook | None = None
+                     ) -> LinkEpisode:
     """:func:`sim.episode.run_episode`'s rounds with each Sensor's payloads through its bucket.
 
     Round ``t`` starts at ``tau_t = t * round_s``: the Actor moves one cell per round, and
@@ -72,7 +73,8 @@ def run_link_episode(grid: GridMap, params: Params, starts: Sequence[Cell], setu
     offered to its bucket at ``tau_t``, and the departure time ``d`` decides
     (:func:`payload_on_time`).
     """
-    es = episode_setup(grid, params, method(method_name), list(starts), default_codebook())
+    es = episode_setup(grid, params, method(method_name), list(starts),
+                       codebook or default_codebook())
     exchange = _LinkExchange(es, setup)
     es.node.observe_here()
     t = run_rounds(es.node, exchange, record=False)
@@ -133,9 +135,11 @@ def run_link_budget(grid: GridMap, params: Params, rates_kbps: Sequence[float], 
                     seed: int, setup: LinkSetup = LinkSetup(None), n_sensors: int = 3,
                     ell: int = 10,
                     episode: Callable[..., LinkEpisode] = run_link_episode,
-                    progress: Callable[[int, int], None] | None = None
-                    ) -> tuple[list[dict], dict]:
-    """Every rate (and the unlimited reference) on ``sims`` episodes; (rows, summary)."""
+                    progress: Callable[[int, int], None] | None = None,
+                    executor: Callable | None = None) -> tuple[list[dict], dict]:
+    """Every rate (and the unlimited reference) on ``sims`` episodes; (rows, summary).
+    ``executor``: the episodes run there (sim.cluster.DaskExecutor, with
+    :func:`run_link_episode`), the rows in the same order as here."""
     from dataclasses import replace
 
     from common.world import episode_starts
@@ -145,6 +149,12 @@ def run_link_budget(grid: GridMap, params: Params, rates_kbps: Sequence[float], 
     c_max = run_episode(grid, params, method("uninformed")).cost
     levels: list[float | None] = [None, *rates_kbps]
     rows, total, done = [], sims * len(levels), 0
+    if executor is not None:
+        tasks = [(i, rate, episode_starts(seed, i, n_sensors, grid, params))
+                 for i in range(sims) for rate in levels]
+        shared = (grid.values, grid.source, params, setup, default_codebook())
+        rows = _run_on(executor, tasks, shared, progress)
+        return rows, summarise(rows, rates_kbps, c_max, setup)
     for i in range(sims):
         starts = episode_starts(seed, i, n_sensors, grid, params)
         for rate in levels:
@@ -154,6 +164,31 @@ def run_link_budget(grid: GridMap, params: Params, rates_kbps: Sequence[float], 
             if progress:
                 progress(done, total)
     return rows, summarise(rows, rates_kbps, c_max, setup)
+
+
+def _run_on(executor: Callable, tasks: list[tuple], shared: tuple,
+            progress: Callable[[int, int], None] | None) -> list[dict]:
+    """The episode runs of ``tasks`` on ``executor``, in task order."""
+    done: dict[int, dict] = {}
+
+    def take(k: int, row: dict) -> None:
+        done[k] = row
+        if progress:
+            progress(len(done), len(tasks))
+
+    executor(_link_task, tasks, shared, take)
+    return [done[k] for k in range(len(tasks))]
+
+
+def _link_task(shared: tuple, task: tuple) -> dict:
+    """One episode run on an executor's worker; ``shared`` was sent to the workers once."""
+    from dataclasses import replace
+
+    values, source, params, setup, codebook = shared
+    i, rate, starts = task
+    ep = run_link_episode(GridMap(values, source=source), params, starts,
+                          replace(setup, rate_kbps=rate), codebook=codebook)
+    return {"rate_kbps": rate, "sim": i, **ep.__dict__}
 
 
 def summarise(rows: list[dict], rates_kbps: Sequence[float], c_max: float,

@@ -41,9 +41,13 @@ def add_arguments(e: argparse.ArgumentParser) -> None:
 
 
 def run_link_budget_cmd(args: argparse.Namespace) -> int:
+    from common.errors import UserError
+    from sim.cluster import executor_for
     from sim.link_budget import LinkSetup, run_link_budget, write_outputs
     from sim.mission_args import resolve_mission
 
+    if args.netns and getattr(args, "cluster", None):
+        raise UserError("--netns runs its episodes in this host's namespaces: drop --cluster")
     grid, params = resolve_mission(args)
     setup = LinkSetup(None, round_s=args.round_s, deadline_s=args.deadline_s,
                       max_delay_s=args.max_delay_s, burst_s=args.burst_s)
@@ -56,9 +60,11 @@ def run_link_budget_cmd(args: argparse.Namespace) -> int:
         from sim.link_budget_netns import netns_episode
 
         episode = netns_episode
-    rows, summary = run_link_budget(grid, params, args.rates, sims=args.sims, seed=args.seed,
-                                    setup=setup, progress=progress,
-                                    **({"episode": episode} if episode else {}))
+    with executor_for(getattr(args, "cluster", None)) as executor:
+        rows, summary = run_link_budget(grid, params, args.rates, sims=args.sims,
+                                        seed=args.seed, setup=setup, progress=progress,
+                                        executor=executor,
+                                        **({"episode": episode} if episode else {}))
     summary.update(model="netns" if args.netns else "bus", seed=args.seed, map=grid.source)
     files = write_outputs(args.out, rows, summary)
     if args.json:
