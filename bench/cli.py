@@ -8,6 +8,7 @@ import importlib
 # name -> module with ``add_arguments(parser)`` and ``run(args) -> int``
 BENCHMARKS: dict[str, str] = {
     "accuracy": "bench.accuracy",
+    "cluster": "bench.cluster",
     "decoder": "bench.decoder",
     "episode": "bench.episode",
     "round": "bench.round",

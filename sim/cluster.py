@@ -78,8 +78,11 @@ def fingerprint() -> str:
     """What must be equal on every worker for byte-identical results: a hash of the tde
     source files, the Python version and the numeric libraries' versions. The variable
     :data:`FINGERPRINT_ENV` overrides it (test only)."""
-    if override := os.environ.get(FINGERPRINT_ENV):
-        return override
+    return os.environ.get(FINGERPRINT_ENV) or _fingerprint()
+
+
+@functools.cache
+def _fingerprint() -> str:
     from importlib.metadata import version
 
     libs = " ".join(f"{lib}={version(lib)}" for lib in LIBRARIES)

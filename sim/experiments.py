@@ -94,9 +94,14 @@ def _run_task(task: tuple) -> dict:
     return _run_one(_WORKER["grid"], _WORKER["params"], task)
 
 
-def _run_shared(shared: tuple, task: tuple) -> dict:
-    """A task on an executor's worker (sim.cluster): ``shared`` is (values, source,
-    params, codebook), sent to the workers once."""
+def shared_data(grid: GridMap, params: Params) -> tuple:
+    """What every task of an executor shares, sent to its workers once (sim.cluster)."""
+    return (np.asarray(grid.values), grid.source, params, default_codebook())
+
+
+def run_shared_task(shared: tuple, task: tuple) -> dict:
+    """One episode run on an executor's worker (sim.cluster); ``shared``:
+    :func:`shared_data`."""
     values, source, params, codebook = shared
     return _run_one(GridMap(values, source=source), params, task, codebook)
 
@@ -158,14 +163,22 @@ def run_scenario(
                         "is undefined; the Uninformed path costs nothing (a = 0 on cells of "
                         "value 0?)")
     c_opt = full_knowledge_cost(grid, params)
+    tasks = scenario_tasks(scenario, grid, params, sims=sims, seed=seed,
+                           diagnose=diagnoses is not None)
+    raw = _map(tasks, grid, params, workers, progress, on_run, diagnoses, executor)
+    rows = merge_directions(raw, scenario, sims)
+    return rows, summarise(rows, scenario, c_max, uninformed.reached_goal, c_opt=c_opt)
+
+
+def scenario_tasks(scenario: Scenario, grid: GridMap, params: Params, *, sims: int, seed: int,
+                   diagnose: bool = False) -> list[tuple]:
+    """The episode runs of a fixed-pair scenario, one task each (:func:`run_shared_task`)."""
     tasks = []
     for i in range(sims):
         starts = episode_starts(seed, i, scenario.n_sensors, grid, params)
         for v in scenario.variants:
-            tasks.extend((v, d, i, starts, None, diagnoses is not None) for d in v.directions)
-    raw = _map(tasks, grid, params, workers, progress, on_run, diagnoses, executor)
-    rows = merge_directions(raw, scenario, sims)
-    return rows, summarise(rows, scenario, c_max, uninformed.reached_goal, c_opt=c_opt)
+            tasks.extend((v, d, i, starts, None, diagnose) for d in v.directions)
+    return tasks
 
 
 UNINFORMED = Variant("Uninformed", "uninformed")
@@ -229,8 +242,7 @@ def _map(tasks, grid, params, workers, progress, on_run=None, diagnoses=None,
             if progress:
                 progress(len(out), len(tasks))
 
-        shared = (np.asarray(grid.values), grid.source, params, default_codebook())
-        executor(_run_shared, tasks, shared, take)
+        executor(run_shared_task, tasks, shared_data(grid, params), take)
         return out
     workers = min(workers, len(tasks))  # no idle processes
     if workers <= 1:
