@@ -12,6 +12,7 @@ from common.cli.argtypes import cells, nonneg_int, pos_int, rounds
 from common.errors import UserError
 from common.grid import GridMap
 from common.params import Params
+from sim.cluster import ClusterError
 from sim.mission_args import add_map_arguments, resolve_mission
 
 
@@ -203,7 +204,7 @@ class PartialRuns:
         self._file.close()
         if kind is None or not self.count:
             self.path.unlink()
-        elif issubclass(kind, KeyboardInterrupt):
+        elif issubclass(kind, (KeyboardInterrupt, ClusterError)):  # Ctrl-C, lost scheduler
             print(f"interrupted: the {self.count} finished episode runs are in {self.path}",
                   file=sys.stderr)
 

@@ -30,7 +30,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from common.errors import UserError
+from common.errors import TdeError
 
 #: The packages whose source files the fingerprint hashes.
 PACKAGES = ("actor", "bench", "common", "deploy", "sensor", "sim")
@@ -45,6 +45,10 @@ CONNECT_TIMEOUT_S = 3.0
 WORKER_WAIT_S = 60.0
 #: Automatic reruns of a task that raised (a worker's death is Dask's allowed-failures).
 RETRIES = 2
+
+class ClusterError(TdeError):
+    """The cluster cannot be used, or was lost: one line, exit status 2 (no traceback)."""
+
 
 _ADDRESS_RE = re.compile(r"(tcp|tls)://[^\s:/]+:\d{1,5}")
 
@@ -135,9 +139,12 @@ class DaskExecutor:
         try:
             import distributed
         except ImportError:
-            raise UserError("--cluster needs Dask's distributed: pip install 'tde[cluster]'"
-                            ) from None
-        logging.getLogger("distributed").setLevel(logging.ERROR)  # no connection-retry noise
+            raise ClusterError("--cluster needs Dask's distributed: pip install 'tde[cluster]'"
+                               ) from None
+        # no connection-retry noise: what matters ends the command as one line
+        for name in ["distributed", *logging.root.manager.loggerDict]:
+            if name.split(".")[0] == "distributed":
+                logging.getLogger(name).setLevel(logging.CRITICAL)
         if self.address.startswith("local:"):
             n = int(self.address.removeprefix("local:"))
             self._cluster = distributed.LocalCluster(
@@ -149,8 +156,8 @@ class DaskExecutor:
             self.client = distributed.Client(self._cluster or self.address,
                                              timeout=self.timeout_s, set_as_default=False)
         except Exception as e:  # a port that answers, but not as a Dask scheduler
-            raise UserError(f"cannot connect to the Dask scheduler at {self.address} within "
-                            f"{self.timeout_s:g} s: {_first_line(e)}") from None
+            raise ClusterError(f"cannot connect to the Dask scheduler at {self.address} "
+                               f"within {self.timeout_s:g} s: {_first_line(e)}") from None
 
     def _probe(self) -> None:
         """A TCP connection to the scheduler's port first: a refused or unreachable address
@@ -161,30 +168,33 @@ class DaskExecutor:
         try:
             socket.create_connection((host, int(port)), timeout=self.timeout_s).close()
         except OSError as e:
-            raise UserError(f"cannot reach the Dask scheduler at {self.address}: "
-                            f"{e.strerror or type(e).__name__} (is `dask scheduler` running "
-                            "there, and the port open?)") from None
+            raise ClusterError(f"cannot reach the Dask scheduler at {self.address}: "
+                               f"{e.strerror or type(e).__name__} (is `dask scheduler` "
+                               "running there, and the port open?)") from None
 
     def _check_workers(self) -> None:
         """At least one worker, and every worker's fingerprint equal to this process's."""
         try:
             self.client.wait_for_workers(1, timeout=WORKER_WAIT_S)
         except TimeoutError:
-            raise UserError(f"the Dask scheduler at {self.address} has no worker after "
-                            f"{WORKER_WAIT_S:g} s: start one (docs/deployment.md)") from None
+            raise ClusterError(f"the Dask scheduler at {self.address} has no worker after "
+                               f"{WORKER_WAIT_S:g} s: start one (docs/deployment.md)"
+                               ) from None
         self._refuse(self.client.run(fingerprint))
 
     def _refuse(self, prints: dict[str, str]) -> None:
         bad = {w: fp for w, fp in sorted(prints.items()) if fp != self.fingerprint}
         if bad:
             lines = "; ".join(f"{w} has {fp!r}" for w, fp in bad.items())
-            raise UserError(
+            raise ClusterError(
                 f"refusing the cluster at {self.address}: {len(bad)} of {len(prints)} "
                 f"workers run another tde or numeric library version (here {self.fingerprint!r}"
                 f"; {lines}): install the same tde, numpy, scipy and clarabel on every worker")
 
     def __call__(self, fn: Callable[[Any, Any], Any], tasks: Sequence[Any], shared: Any,
                  on_result: Callable[[int, Any], None]) -> None:
+        from concurrent.futures import CancelledError
+
         from distributed import KilledWorker, as_completed
 
         client = self.client
@@ -196,8 +206,11 @@ class DaskExecutor:
                 try:
                     worker_print, result = fut.result()
                 except KilledWorker as e:
-                    raise UserError(f"episode run {futures[fut]} killed every worker that "
-                                    f"ran it ({_first_line(e)})") from None
+                    raise ClusterError(f"episode run {futures[fut]} killed every worker "
+                                       f"that ran it ({_first_line(e)})") from None
+                except CancelledError as e:  # the scheduler is gone
+                    raise ClusterError(f"lost the Dask scheduler at {self.address} "
+                                       f"({_first_line(e)})") from None
                 if worker_print != self.fingerprint:
                     self._refuse({"a worker that joined later": worker_print})
                 on_result(futures[fut], result)

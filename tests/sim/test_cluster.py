@@ -5,7 +5,8 @@ distributed.cli.dask_scheduler`` / ``dask_worker``, as ``dask scheduler`` / ``da
 would) on free loopback ports. The outputs must be byte for byte those of the local run:
 with two workers, after SIGKILLing a worker mid-experiment, and for the link budget. A
 worker with another fingerprint is refused (the test-only variable
-``sim.cluster.FINGERPRINT_ENV``); an unreachable scheduler fails fast with exit status 2.
+``sim.cluster.FINGERPRINT_ENV``); an unreachable scheduler fails fast with exit status 2,
+and so does one lost mid-experiment, keeping the finished runs, as SIGTERM does.
 The experiment is the smallest that gives several tasks: Scenario 2 on Boston at 32 x 32,
 2 episodes, 10 episode runs.
 """
@@ -164,6 +165,12 @@ def test_the_plain_path_never_imports_dask() -> None:
     assert res.returncode == 0, res.stderr
 
 
+def test_without_distributed_the_flag_says_what_to_install(monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed fails
+    with pytest.raises(cluster.ClusterError, match=r"pip install 'tde\[cluster\]'"):
+        cluster.DaskExecutor("local:1").__enter__()
+
+
 def test_an_unreachable_scheduler_fails_fast_naming_it(tmp_path) -> None:
     address = f"tcp://127.0.0.1:{free_port()}"  # nobody listens there
     t0 = time.monotonic()
@@ -247,4 +254,29 @@ def test_a_worker_of_another_version_is_refused(dask_cluster, tmp_path) -> None:
     assert res.returncode == 2, res.stderr
     assert "refusing the cluster" in res.stderr and addr in res.stderr
     assert "tde-src=0ther" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "episodes.csv").exists()
+
+
+def test_a_lost_scheduler_stops_the_run_keeping_the_finished_ones(tmp_path) -> None:
+    own = Cluster()  # its own: this test kills the scheduler
+    try:
+        own.start_scheduler()
+        own.add_worker("w1")
+        wait_workers(own.address, {"w1"})
+        proc = subprocess.Popen([sys.executable, "-m", "deploy.main", *EXPERIMENT, "--cluster",
+                                 own.address, "--out", str(tmp_path)], cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        partial = tmp_path / "runs.partial.csv"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (
+                partial.exists() and len(partial.read_text().splitlines()) >= 2):
+            time.sleep(0.05)
+        own.procs["scheduler"].send_signal(signal.SIGKILL)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        own.close()
+    assert proc.returncode == 2, err
+    assert f"lost the Dask scheduler at {own.address}" in err and "Traceback" not in err
+    kept = int(err.split("interrupted: the ")[1].split()[0])
+    assert kept >= 1 and len(partial.read_text().splitlines()) == 1 + kept
     assert not (tmp_path / "episodes.csv").exists()
