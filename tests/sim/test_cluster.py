@@ -221,15 +221,22 @@ def test_a_killed_workers_episodes_rerun_elsewhere(dask_cluster, local_run, tmp_
     same_outputs(local_run, tmp_path)
 
 
-def test_sigterm_cancels_and_keeps_the_finished_runs(dask_cluster, tmp_path) -> None:
+def start_until_a_run_is_kept(address: str, out):
+    """Start the experiment on the cluster; return once its first run is in the partial
+    file (or after 60 s): (the process, the partial file)."""
     proc = subprocess.Popen([sys.executable, "-m", "deploy.main", *EXPERIMENT, "--cluster",
-                             dask_cluster.address, "--out", str(tmp_path)], cwd=ROOT,
+                             address, "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    partial = tmp_path / "runs.partial.csv"
+    partial = out / "runs.partial.csv"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (
             partial.exists() and len(partial.read_text().splitlines()) >= 2):
         time.sleep(0.05)
+    return proc, partial
+
+
+def test_sigterm_cancels_and_keeps_the_finished_runs(dask_cluster, tmp_path) -> None:
+    proc, partial = start_until_a_run_is_kept(dask_cluster.address, tmp_path)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -263,14 +270,7 @@ def test_a_lost_scheduler_stops_the_run_keeping_the_finished_ones(tmp_path) -> N
         own.start_scheduler()
         own.add_worker("w1")
         wait_workers(own.address, {"w1"})
-        proc = subprocess.Popen([sys.executable, "-m", "deploy.main", *EXPERIMENT, "--cluster",
-                                 own.address, "--out", str(tmp_path)], cwd=ROOT,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        partial = tmp_path / "runs.partial.csv"
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not (
-                partial.exists() and len(partial.read_text().splitlines()) >= 2):
-            time.sleep(0.05)
+        proc, partial = start_until_a_run_is_kept(own.address, tmp_path)
         own.procs["scheduler"].send_signal(signal.SIGKILL)
         _, err = proc.communicate(timeout=60)
     finally:
