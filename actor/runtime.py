@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from actor.baseline import uninformed_cost
@@ -47,8 +47,9 @@ class ActorRuntime(Exchange):
                  framing: Framing | None = None, poll_s: float = 0.02,
                  payload_log: PayloadLog | None = None,
                  recovered: list[LoggedRound] | None = None,
-                 clock: Clock | None = None) -> None:
+                 clock: Clock | None = None, endpoints: Sequence[str] = ()) -> None:
         self.mission = mission
+        self.endpoints = list(endpoints)  # where the Sensors reach this Actor (for the log)
         self.bus = bus
         self.stop = stop or threading.Event()
         self.progress = progress
@@ -92,16 +93,20 @@ class ActorRuntime(Exchange):
         """Wait (bounded) for every configured Sensor's token; go on without the missing ones."""
         clock = self.clock
         deadline = clock.now() + self.mission.join_timeout_s
-        want = set(self.ids)
+        want, seen = set(self.ids), set()
         while not self.stop.is_set() and clock.now() < deadline:
-            if want <= self.alive_ids():
+            alive = self.alive_ids()
+            for sid in sorted(alive - seen):
+                seen.add(sid)
+                log.info("actor: Sensor %d joined (%d of %d)", sid, len(seen), len(want))
+            if want <= alive:
                 break
             clock.sleep(0.01)
         self.missing_at_start = sorted(want - self.alive_ids())
         if self.missing_at_start and not self.stop.is_set():
-            log.warning("actor: starting without Sensors %s (not alive after %.1f s; a "
-                        "Sensor that cannot reach this Actor over tls/ says why in its own "
-                        "log)", self.missing_at_start, self.mission.join_timeout_s)
+            log.warning("actor: starting without Sensors %s (no presence token l/s/<id> after "
+                        "%.1f s%s)", self.missing_at_start, self.mission.join_timeout_s,
+                        _reached_at(self.endpoints))
 
     def _track(self, t: int, before: set[int], now: set[int]) -> None:
         for sid in sorted(now - before):
@@ -312,12 +317,22 @@ class ActorRuntime(Exchange):
                        "actor": list(self.logic.position), "at_goal": self.logic.at_goal})
 
 
+def _reached_at(endpoints: list[str]) -> str:
+    """The join timeout's note: where the Sensors reach this Actor; the TLS hint with a
+    ``tls/`` endpoint only."""
+    if not endpoints:
+        return ""
+    tls = any(e.startswith("tls/") for e in endpoints)
+    return f"; Sensors reach this Actor at {', '.join(endpoints)}" + (
+        "; a Sensor that cannot reach it over tls/ says why in its own log" if tls else "")
+
+
 def run_actor(mission: Mission, bus: Bus, *, stop: threading.Event | None = None,
               progress: Callable[[dict[str, Any]], None] | None = None,
               framing: Framing | None = None, record: bool = True,
               baseline: bool = True, payload_log: PayloadLog | None = None,
               recovered: list[LoggedRound] | None = None,
-              clock: Clock | None = None) -> ActorRun:
+              clock: Clock | None = None, endpoints: Sequence[str] = ()) -> ActorRun:
     """Run the whole mission as the Actor on ``bus`` (the caller owns and closes it).
 
     Round ``t``, after waiting up to ``join_timeout_s`` for every Sensor's presence token:
@@ -335,10 +350,11 @@ def run_actor(mission: Mission, bus: Bus, *, stop: threading.Event | None = None
     accepted payload and round is logged (actor/payload_log.py); ``recovered`` (the
     rounds of an existing log) are replayed first (actor/replay.py). ``clock`` times
     every wait (default: the system's; :class:`~common.transport.clock.VirtualClock` in
-    tests).
+    tests). ``endpoints`` (where the Sensors reach this Actor) only go into the log lines.
     """
     rt = ActorRuntime(mission, bus, stop=stop, progress=progress, framing=framing,
-                      payload_log=payload_log, recovered=recovered, clock=clock)
+                      payload_log=payload_log, recovered=recovered, clock=clock,
+                      endpoints=endpoints)
     bus.declare_token(ACTOR_PRESENCE_KEY)
     steps, span = rt.run()
     res = rt.node.result(rt.method.name, steps, record=record)
