@@ -20,6 +20,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.patches import Patch
 
 from common.grid import Cell, GridMap
 
@@ -35,18 +36,21 @@ def _xy(cells: Sequence[Cell]) -> tuple[np.ndarray, np.ndarray]:
 def snapshot(values: np.ndarray, result, t: int, path: Path, *, title: str = "") -> Path:
     """Fig. 7-style snapshot at time step ``t``: true map, the Actor's path up to its cell
     at ``t`` (marked), the path it predicted in its last round up to ``t``, the Sensors'
-    trajectories. ``t`` past the last step shows the end of the episode."""
+    trajectories. ``t`` at or past the last step shows the end of the episode: the whole
+    route the Actor took, and the goal (drawn above the Actor's last cell)."""
     if isinstance(t, bool) or not isinstance(t, int | np.integer) or t < 0:
         raise ValueError(f"snapshot time step must be an integer >= 0, got {t!r}")
     if not result.rounds and len(result.actor_path) > 1:
         raise ValueError("snapshot needs an episode run with record=True")
-    t = min(int(t), len(result.actor_path) - 1)
+    last = len(result.actor_path) - 1
+    t = min(int(t), last)
     rec = next((r for r in reversed(result.rounds) if r.t <= t), None)
     fig, ax = plt.subplots(figsize=(6.9, 5.2), dpi=120)
     ax.imshow(values, cmap="Greys", vmin=0, vmax=1, origin="upper")
     x, y = _xy(result.actor_path[: t + 1])
-    ax.plot(x, y, "-", color="#1f77b4", lw=2.2, label="Actor path so far")
-    if rec is not None:
+    ax.plot(x, y, "-", color="#1f77b4", lw=2.2,
+            label="Actor route taken" if t == last else "Actor path so far")
+    if rec is not None and t < last:
         x, y = _xy(rec.path)
         ax.plot(x, y, "--", color="#2ca02c", lw=2.0, label="Actor predicted path")
     for k, (sid, traj) in enumerate(sorted(result.sensor_trajectories.items())):
@@ -57,29 +61,55 @@ def snapshot(values: np.ndarray, result, t: int, path: Path, *, title: str = "")
     sx, sy = _xy([result.actor_path[0]])
     gx, gy = _xy([result.goal])
     ax.plot(sx, sy, "s", color="#1f77b4", ms=8, label="start")
-    ax.plot(gx, gy, "*", color="#2ca02c", ms=13, mec="k", label="goal", zorder=4)
+    ax.plot(gx, gy, "*", color="#2ca02c", ms=13, mec="k", label="goal", zorder=6)
     ax.plot(*_xy([result.actor_path[t]]), "o", color="#1f77b4", ms=8, mec="w", mew=1.5,
-            label="Actor now", zorder=5)
-    ax.set_title(title or f"t = {t}")
+            label="Actor at the end" if t == last else "Actor now", zorder=5)
+    ax.set_title(title or _snapshot_title(result, t, last))
     ax.set_xlabel("column")
     ax.set_ylabel("row")
+    handles = [*ax.get_legend_handles_labels()[0], *_map_key()]
     # outside the axes, on the right: inside, it hid part of the map and of the paths
-    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8)
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0),
+              borderaxespad=0.0, fontsize=8)
     return _save(fig, path)
+
+
+def _snapshot_title(result, t: int, last: int) -> str:
+    if t < last:
+        return f"t = {t}"
+    reached = "goal reached" if result.reached_goal else "goal not reached"
+    return f"t = {t}: end of the episode ({reached})"
+
+
+def _map_key() -> list[Patch]:
+    """Legend entries for the map's grey scale (traversability, Greys: black = 1)."""
+    return [Patch(facecolor="black", label="black: obstacle (x = 1)"),
+            Patch(facecolor="white", edgecolor="0.6", label="white: free (x = 0)")]
+
+
+#: Colour-bar labels and end ticks of the decoded-map panels: what black means in each.
+_PANELS = (("true map x", "Greys", "black = obstacle, white = free", ("0 free", "1 obstacle")),
+           ("decoded map x̂ (Actor)", "Greys", "black = obstacle, grey 0.5 = no data",
+            ("0 free", "1 obstacle")),
+           ("uncertainty bound h", "magma", "black = known exactly (h = 0)",
+            ("0 exact", "1 unknown")))
 
 
 def decoded_maps(values: np.ndarray, estimate: np.ndarray, uncertainty: np.ndarray,
                  path: Path) -> Path:
-    """True map, the Actor's decoded map xhat, and its uncertainty bound h (like Fig. 1c)."""
-    fig, axes = plt.subplots(1, 3, figsize=(12, 4.2), dpi=110)
-    panels = ((values, "true map x", "Greys"), (estimate, "decoded map x̂ (Actor)", "Greys"),
-              (uncertainty, "uncertainty bound h", "magma"))
-    for ax, (img, name, cmap) in zip(axes, panels, strict=True):
+    """True map, the Actor's decoded map xhat, and its uncertainty bound h (like Fig. 1c).
+    Each colour bar says what its ends mean: black is an obstacle in x and xhat, and an
+    exactly known cell (h = 0) in h."""
+    fig, axes = plt.subplots(1, 3, figsize=(13.5, 4.2), dpi=110)
+    imgs = (values, estimate, uncertainty)
+    for ax, img, (name, cmap, label, ends) in zip(axes, imgs, _PANELS, strict=True):
         im = ax.imshow(img, cmap=cmap, vmin=0, vmax=1, origin="upper")
         ax.set_title(name)
         ax.set_xlabel("column")
         ax.set_ylabel("row")
-        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+        bar = fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+        bar.set_ticks([0.0, 0.5, 1.0], labels=[ends[0], "0.5", ends[1]])
+        bar.set_label(label)
     return _save(fig, path)
 
 
@@ -160,15 +190,23 @@ def ratio_bars(summary: dict, path: Path) -> Path:
 
 def write_episode_outputs(out: Path, grid: GridMap, res, summary: dict,
                           snapshots: list[int]) -> None:
-    """``summary.json``, the snapshots at ``snapshots`` (default: the middle and the end)
-    and, when ``res`` has its estimate, ``decoded.png``, in ``out``."""
+    """``summary.json``, the snapshots at ``snapshots`` (default: the middle) and at the
+    episode's end (:func:`snapshot_steps`) and, when ``res`` has its estimate,
+    ``decoded.png``, in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    for t in snapshots or [res.steps // 2, res.steps]:
-        t = min(t, res.steps)  # after the last step the picture no longer changes
+    for t in snapshot_steps(snapshots, res.steps):
         snapshot(grid.values, res, t, out / f"snapshot_t{t}.png")
     if res.estimate is not None:
         decoded_maps(grid.values, res.estimate, res.uncertainty, out / "decoded.png")
+
+
+def snapshot_steps(snapshots: Sequence[int], steps: int) -> list[int]:
+    """The time steps to draw: ``snapshots`` (default: the middle), each at most ``steps``
+    (after the last step the picture no longer changes), and always the episode's end,
+    ``steps``, last: the whole route and the goal."""
+    wanted = list(snapshots) or [steps // 2]
+    return sorted({min(int(t), steps) for t in wanted} | {steps})
 
 
 def map_label(source: str) -> str:

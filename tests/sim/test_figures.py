@@ -1,7 +1,11 @@
-"""The figures' content: what a snapshot draws at a time step, and the bar chart's range."""
+"""The figures' content: what a snapshot draws at a time step (the last one: the whole
+route and the goal), what black means in each map panel, and the bar chart's range."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
 import pytest
 
 from common import figures
@@ -50,10 +54,67 @@ def test_a_snapshot_past_the_last_round_shows_the_actor_at_the_goal(monkeypatch,
     assert episode.reached_goal
     lines = _drawn(monkeypatch, lambda: figures.snapshot(
         default_map().values, episode, 10_000, tmp_path / "s.png"))
-    assert _cells(lines["Actor now"]) == [tuple(Params().goal)]
-    assert len(_cells(lines["Actor path so far"])) == episode.steps + 1
+    assert _cells(lines["Actor at the end"]) == [tuple(Params().goal)]
+    assert len(_cells(lines["Actor route taken"])) == episode.steps + 1
     with pytest.raises(ValueError, match=">= 0"):
         figures.snapshot(default_map().values, episode, -1, tmp_path / "s.png")
+
+
+def test_the_episode_outputs_end_with_the_whole_route_and_the_goal(monkeypatch, episode,
+                                                                   tmp_path):
+    drawn = []
+
+    def keep(fig, path):
+        ax = fig.axes[0]
+        drawn.append((Path(path).name, ax.get_title(),
+                      {ln.get_label(): ln for ln in ax.get_lines()}))
+        figures.plt.close(fig)
+        return path
+
+    monkeypatch.setattr(figures, "_save", keep)
+    figures.write_episode_outputs(tmp_path, default_map(), episode, {}, [2, 10_000, 2])
+    assert [name for name, _, _ in drawn[:2]] == ["snapshot_t2.png",
+                                                  f"snapshot_t{episode.steps}.png"]
+    _, title, lines = drawn[1]
+    assert "end of the episode (goal reached)" in title
+    assert _cells(lines["Actor route taken"]) == [tuple(c) for c in episode.actor_path]
+    assert _cells(lines["goal"]) == [tuple(episode.goal)]
+    assert "Actor predicted path" not in lines  # the plan is spent: the route is drawn
+    for sid, traj in episode.sensor_trajectories.items():
+        assert _cells(lines[f"Sensor {sid}"]) == [tuple(c) for c in traj]
+
+
+def test_the_snapshot_steps_always_end_with_the_episode() -> None:
+    assert figures.snapshot_steps([8, 30, 61], 283) == [8, 30, 61, 283]
+    assert figures.snapshot_steps([], 10) == [5, 10]
+    assert figures.snapshot_steps([400, 3], 10) == [3, 10]
+    assert figures.snapshot_steps([], 0) == [0]
+
+
+def test_every_map_panel_says_what_black_means(monkeypatch, tmp_path) -> None:
+    seen = {}
+
+    def keep(fig, path):
+        seen["axes"] = fig.axes
+        legend = fig.axes[0].get_legend()
+        seen["legend"] = [t.get_text() for t in legend.get_texts()] if legend else []
+        figures.plt.close(fig)
+        return path
+
+    monkeypatch.setattr(figures, "_save", keep)
+    m = np.zeros((4, 4))
+    figures.decoded_maps(m, m, m, tmp_path / "d.png")
+    bars = [ax for ax in seen["axes"] if ax.get_ylabel().startswith("black")]
+    assert [ax.get_ylabel() for ax in bars] == ["black = obstacle, white = free",
+                                               "black = obstacle, grey 0.5 = no data",
+                                               "black = known exactly (h = 0)"]
+    assert [bars[0].get_yticklabels()[i].get_text() for i in (0, -1)] == ["0 free", "1 obstacle"]
+    assert [bars[2].get_yticklabels()[i].get_text() for i in (0, -1)] == ["0 exact", "1 unknown"]
+    episode = run_episode(default_map(), Params().replace(T=2, ell=2), method("tde"),
+                          [(10, 28)], record=True)
+    monkeypatch.setattr(figures, "_save", keep)
+    figures.snapshot(default_map().values, episode, 1, tmp_path / "s.png")
+    assert "black: obstacle (x = 1)" in seen["legend"]
 
 
 def test_the_bar_chart_range_holds_the_tallest_whisker(monkeypatch, tmp_path):
