@@ -125,16 +125,26 @@ def _print_summary(args: argparse.Namespace, s: dict[str, Any]) -> int:
 
 def summary_line(s: dict[str, Any]) -> str:
     """The one-line summary ``tde sim`` prints, plus the runtime's verdicts."""
-    base = s.get("uninformed_cost")
     rt, v = s["runtime"], s["verdicts"]
     return (
-        f"{s['method']}: reached_goal={s['reached_goal']} cost={s['cost']:.3f} "
-        f"(uninformed {base:.3f}) "
-        if base is not None
-        else f"{s['method']}: reached_goal={s['reached_goal']} cost={s['cost']:.3f} "
-    ) + (
-        f"steps={s['steps']} bits={s['bits_total']} | rounds={rt['rounds_communicated']} "
+        f"{episode_line(s)} | rounds={rt['rounds_communicated']} "
         f"accepted={v['accepted']} stale={v['stale']} malformed={v['malformed']}"
+    )
+
+
+def episode_line(s: dict[str, Any]) -> str:
+    """One episode's summary on one line: the goal, the cost against Uninformed (the
+    uninformed cost and ``cost_ratio`` when there is a baseline), the steps and the bits
+    (``bits_total``; ``r_bits`` when the summary has it)."""
+    base, ratio = s.get("uninformed_cost"), s.get("cost_ratio")
+    against = ""
+    if base is not None:
+        shown = f"{ratio:.3f}" if ratio is not None else "n/a"
+        against = f"(uninformed {base:.3f}, cost_ratio={shown}) "
+    r_bits = f" r_bits={s['r_bits']:.3f}" if s.get("r_bits") is not None else ""
+    return (
+        f"{s['method']}: reached_goal={s['reached_goal']} cost={s['cost']:.3f} {against}"
+        f"steps={s['steps']} bits_total={s['bits_total']}{r_bits}"
     )
 
 

@@ -102,8 +102,9 @@ def run_sim(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"{m.name}: reached_goal={res.reached_goal} cost={res.cost:.3f} "
-              f"(uninformed {base.cost:.3f}) steps={res.steps} bits={res.bits_total}")
+        from actor.cli import episode_line
+
+        print(episode_line(summary))
         print(summary["diagnosis"]["sentence"])
     return 0
 
