@@ -32,8 +32,9 @@ from common.messages import (
 )
 from common.methods import method
 from common.mission import Mission
-from common.transport.bus import Bus, Message
+from common.transport.bus import Bus, Message, key_matches
 from common.transport.clock import Clock, SystemClock
+from common.transport.id_claims import SENSOR_TOKENS_EXPR, ClaimWatch
 
 log = logging.getLogger("tde.actor")
 
@@ -69,6 +70,7 @@ class ActorRuntime(Exchange):
         self.up = UplinkCounts()
         self.timing: list[RoundTiming] = []
         self.membership: list[dict[str, Any]] = []
+        self.claims = ClaimWatch(bus)
         self.missing_at_start: list[int] = []
         self.payload_log = payload_log
         self.recovered = recovered or []
@@ -83,8 +85,17 @@ class ActorRuntime(Exchange):
 
     # -- membership ---------------------------------------------------------
     def alive_ids(self) -> set[int]:
+        """The configured Sensors whose token is alive; a second instance of a held id is
+        refused here (common/transport/id_claims.py) and kept as ``duplicate_sensor``."""
+        keys = self.bus.alive(SENSOR_TOKENS_EXPR)  # one look: presence and instance tokens
+        for sid in self.claims.check(keys):
+            self.membership.append({"t": self.logic.round, "sensor": sid,
+                                    "event": "duplicate_sensor", "at": self.clock.now()})
+            log.warning("actor: a second Sensor %d appeared and was refused", sid)
         out = set()
-        for key in self.bus.alive(SENSOR_PRESENCE_EXPR):
+        for key in keys:
+            if not key_matches(SENSOR_PRESENCE_EXPR, key):
+                continue
             sid = sensor_id_from_text(key.rsplit("/", 1)[-1])
             if sid is not None and sid in self.starts:
                 out.add(sid)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -28,15 +28,16 @@ from common.messages import (
     MessageError,
     PlanMessage,
     sensor_key,
-    sensor_presence_key,
 )
 from common.methods import method
 from common.mission import Mission
 from common.transport.bus import Bus, ForwardingBus
 from common.transport.clock import Clock, SystemClock
+from common.transport.id_claims import Claim, claim_id
 from common.transport.link_model import ThrottledBus, TokenBucketLink
 from common.world import BodyError, SimulatedSensorBody, World
 from sensor.node import SensorLogic, SensorNode
+from sensor.runtime_log import PROGRESS_EVERY, gave_up, note_round
 
 log = logging.getLogger("tde.sensor")
 
@@ -230,6 +231,8 @@ def run_sensor(
     on_ready: Any = None,
     diagnose: Callable[[], Iterable[str]] | None = None,
     clock: Clock | None = None,
+    dialled: Sequence[str] = (),
+    progress_every: int = PROGRESS_EVERY,
 ) -> SensorReport:
     """Serve the mission as Sensor ``sensor_id`` on ``bus`` with ``body`` until it ends.
 
@@ -248,6 +251,7 @@ def run_sensor(
     for :func:`diagnose_after_s`; its lines are logged and kept in ``report.diagnosis``
     unless the Actor appeared meanwhile. ``clock`` times the waits and the link budget
     (default: the system's; a :class:`~common.transport.clock.VirtualClock` in tests).
+    ``dialled``, ``progress_every``: for the log lines only (:mod:`sensor.runtime_log`).
     """
     stop = stop or threading.Event()
     clock = clock or SystemClock()
@@ -257,14 +261,14 @@ def run_sensor(
     shaper, throttled = _shaped_uplink(mission, sensor_id, bus, clock)
     metered = _MeteredBus(throttled or bus)
     node = SensorNode(logic, metered, body)
-    bus.declare_token(sensor_presence_key(sensor_id))
+    claim = claim_id(bus, sensor_id, claim_grace_s(mission))  # SensorIdTakenError: held
     log.info("sensor %d: ready (%s policy, templates %s)", sensor_id, logic.policy,
              list(logic.encoder.thetas))
     if on_ready is not None:
         on_ready()
     try:
         report.outcome = _serve(mission, bus, node, metered, throttled, report, stop, poll_s,
-                                diagnose, clock)
+                                diagnose, clock, claim, dialled, progress_every)
     finally:
         if throttled is not None:
             throttled.flush(2.0)
@@ -294,6 +298,11 @@ def _shaped_uplink(mission: Mission, sensor_id: int, bus: Bus, clock: Clock
 DIAGNOSE_AFTER_S = 5.0
 #: How long a Sensor giving up waits for a diagnosis still running, seconds.
 DIAGNOSIS_WAIT_S = 10.0
+
+
+def claim_grace_s(mission: Mission) -> float:
+    """How long a refused Sensor waits for its id's holder to go (two leases and 1 s)."""
+    return 2 * mission.network.lease_ms / 1000 + 1.0
 
 
 def diagnose_after_s(mission: Mission) -> float:
@@ -326,13 +335,15 @@ def _join(thread: threading.Thread, stop: threading.Event, timeout: float) -> No
 def _serve(mission: Mission, bus: Bus, node: SensorNode, metered: _MeteredBus,
            throttled: ThrottledBus | None, report: SensorReport, stop: threading.Event,
            poll_s: float, diagnose: Callable[[], Iterable[str]] | None,
-           clock: Clock) -> str:
+           clock: Clock, claim: Claim, dialled: Sequence[str], every: int) -> str:
     sid = node.logic.sensor_id
     actor_seen = False
     began = lost_since = clock.now()  # not seen yet counts as lost since start
     probe: threading.Thread | None = None
     while not stop.is_set():
         msg = clock.receive(node.plans, poll_s)
+        if not claim.holds(clock.now()):  # the Actor saw another Sensor with this id first
+            continue
         if msg is None:
             if bus.alive(ACTOR_PRESENCE_KEY):
                 actor_seen, lost_since = True, None
@@ -348,8 +359,7 @@ def _serve(mission: Mission, bus: Bus, node: SensorNode, metered: _MeteredBus,
                 diagnose = None
             limit = mission.actor_lost_s if actor_seen else mission.join_timeout_s
             if clock.now() - lost_since > limit:
-                log.warning("sensor %d: %s for %.1f s; stopping", sid,
-                            "the Actor has been gone" if actor_seen else "no Actor", limit)
+                log.warning("sensor %d: %s; stopping", sid, gave_up(actor_seen, limit, dialled))
                 if probe is not None:  # its findings belong in the report
                     _join(probe, stop, DIAGNOSIS_WAIT_S)
                 return "actor_lost"
@@ -372,6 +382,7 @@ def _serve(mission: Mission, bus: Bus, node: SensorNode, metered: _MeteredBus,
             payload_bytes=len(step.payload), position=list(step.position),
             compute_s=sent - started,
         ))
+        note_round(sid, report.rounds, every)
         log.debug("sensor %d: round %d theta=%d %d bits", sid, step.t, step.theta,
                   step.body_bits)
     return "stopped"
