@@ -2,37 +2,46 @@
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
-STAMP  := $(VENV)/.installed
+STAMP  := $(VENV)/.installed-base
+TEST_STAMP := $(VENV)/.installed-test
 
-.PHONY: demo test install lint bench clean container-test
+.PHONY: demo test install install-test lint bench clean container-test
 
+# `make demo` (and `make install`) install tde with its run-time dependencies only;
+# `make test` adds the test and bench extras and MAVProxy.
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e .
+	touch $(STAMP)
+
+$(TEST_STAMP): $(STAMP)
 	$(BIN)/pip install --quiet -e '.[test,bench]'
 	# MAVProxy, a real ground station, for the ground-station tests: headless use needs
 	# only pyserial; its declared dependencies (vtk, opencv, ~1 GB) are not needed.
 	$(BIN)/pip install --quiet --no-deps mavproxy pyserial
-	touch $(STAMP)
+	touch $(TEST_STAMP)
 
 install: $(STAMP)
+
+install-test: $(TEST_STAMP)
 
 demo: $(STAMP)
 	$(BIN)/tde demo
 
-test: $(STAMP)
+test: $(TEST_STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
 
 # Build deploy/Containerfile and run the container missions (root and podman; skips
 # with one line when they are missing). docs/deployment.md, "Containers".
-container-test: $(STAMP)
+container-test: $(TEST_STAMP)
 	$(BIN)/python -m deploy.container
 
-bench: $(STAMP)
+bench: $(TEST_STAMP)
 	$(BIN)/tde bench decoder
 
-lint: $(STAMP)
+lint: $(TEST_STAMP)
 	$(BIN)/ruff check .
 
 clean:

@@ -3,9 +3,11 @@
 Launches the whole mission on this machine as separate processes: the Actor
 and 3 Sensors as Zenoh peers on loopback (free ports chosen at run time), on
 the built-in default map, task-driven exploration with l = 10 and seed 0. It
-prints the same summary as ``tde sim`` and writes the run's figures
-(Fig. 7-style snapshots, the decoded and uncertainty maps) and logs to
-``--out`` (default ``runs/demo``).
+prints the same summary as ``tde sim`` (the cost against Uninformed, ``cost_ratio``, and
+``bits_total``) and writes the run's figures (Fig. 7-style snapshots at t = 8, 30, 61 and
+at the episode's end, with the whole route and the goal; the decoded and uncertainty
+maps) and logs to ``--out`` (default ``runs/demo``). It needs only tde's run-time
+dependencies (``make demo`` installs nothing else).
 """
 
 from __future__ import annotations
