@@ -51,12 +51,17 @@ def install_stop(args: argparse.Namespace, logger: logging.Logger = log) -> thre
 
 
 def setup_logging(args: argparse.Namespace, role: str) -> None:
-    """Log lines on stderr tagged with ``role``; INFO with ``--verbose``, else WARNING."""
+    """Log lines on stderr tagged with ``role``. The process's own lines (the ``tde.*``
+    loggers: its start, the Sensors joining, progress every few rounds) at INFO;
+    ``--quiet``: warnings and errors only; ``--verbose``: every round, and the INFO lines
+    of everything else too."""
+    verbose, quiet = getattr(args, "verbose", False), getattr(args, "quiet", False)
     logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
+        level=logging.INFO if verbose else logging.WARNING,
         stream=sys.stderr,
         format=f"{role} %(levelname)s %(message)s",
     )
+    logging.getLogger("tde").setLevel(logging.WARNING if quiet else logging.INFO)
     # the node logic logs every bad payload or plan: a flood of garbage must not flood the log
     for name in ("actor.node", "sensor.node"):
         logging.getLogger(name).addFilter(RateLimit())

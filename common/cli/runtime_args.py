@@ -29,7 +29,14 @@ def add_mission_arguments(p: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="override one paper parameter, e.g. --set T=10 (repeatable)",
     )
-    p.add_argument("-v", "--verbose", action="store_true", help="log every round (stderr)")
+    talk = p.add_mutually_exclusive_group()
+    talk.add_argument("-v", "--verbose", action="store_true", help="log every round (stderr)")
+    talk.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        help="no start, join or progress lines on stderr: warnings and errors only",
+    )
 
 
 def mission_argv(args: argparse.Namespace) -> list[str]:
@@ -49,6 +56,8 @@ def mission_argv(args: argparse.Namespace) -> list[str]:
         out += ["--set", item]
     if getattr(args, "verbose", False):
         out.append("-v")
+    if getattr(args, "quiet", False):
+        out.append("-q")
     return out
 
 
@@ -95,6 +104,13 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
         help="Zenoh mode (default peer; client when a router is in between)",
     )
     p.add_argument(
+        "--progress-every",
+        type=int,
+        default=20,
+        metavar="N",
+        help="a progress line on stderr every N rounds (default 20; 0: none)",
+    )
+    p.add_argument(
         "--ready-lines",
         action="store_true",
         help="print READY/ROUND/DONE lines on stdout (for tde launch)",
@@ -104,6 +120,25 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="stop when the parent process dies (tde launch sets it)",
     )
+
+
+def dialled(config: Any) -> list[str]:
+    """The endpoints a node opened with ``config`` dials (``connect/endpoints`` of its mode)."""
+    from common.transport.zenoh.config import endpoints_of, get
+
+    return endpoints_of(config, "connect/endpoints", get(config, "mode"))
+
+
+def links_text(config: Any, listening: list[str]) -> str:
+    """Where a node is reachable and what it dials, for its start line: ``peer mode,
+    listening on tcp/0.0.0.0:7447, dialling nothing``."""
+    from common.transport.zenoh.config import get
+
+    def names(endpoints: list[str]) -> str:
+        return ", ".join(endpoints) if endpoints else "nothing"
+
+    return (f"{get(config, 'mode') or 'peer'} mode, listening on {names(listening)}, "
+            f"dialling {names(dialled(config))}")
 
 
 def open_bus(args: argparse.Namespace, mission: Any, role: str, name: str):
