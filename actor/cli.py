@@ -23,12 +23,17 @@ from common.cli.lifecycle import install_stop, setup_logging
 from common.cli.runtime_args import (
     add_mission_arguments,
     add_zenoh_arguments,
+    dialled,
+    links_text,
     load_cli_mission,
     open_bus,
     ready_line,
 )
 
 log = logging.getLogger("tde.runtime")
+
+#: Rounds between two progress lines (``--progress-every``).
+PROGRESS_EVERY = 20
 
 
 # ------------------------------------------------------------------ tde actor
@@ -68,14 +73,15 @@ def _run_on_bus(args: argparse.Namespace, mission: Any, stop: Any, plog: Any,
     from actor.runtime import run_actor
 
     try:
-        bus, framing, endpoints, _ = open_bus(args, mission, "actor", "actor")
+        bus, framing, endpoints, config = open_bus(args, mission, "actor", "actor")
     except BaseException:
         if plog is not None:
             plog.close()
         raise
     try:
         ready_line(args, "READY actor " + " ".join(endpoints))
-        log.info("actor: listening on %s; waiting for Sensors %s", endpoints, mission.sensor_ids)
+        log.info("actor: %s; waiting up to %.1f s for Sensors %s", links_text(config, endpoints),
+                 mission.join_timeout_s, ", ".join(map(str, mission.sensor_ids)) or "(none)")
         return run_actor(
             mission,
             bus,
@@ -86,6 +92,7 @@ def _run_on_bus(args: argparse.Namespace, mission: Any, stop: Any, plog: Any,
             baseline=not args.no_baseline,
             payload_log=plog,
             recovered=recovered,
+            endpoints=[*endpoints, *dialled(config)],
         )
     finally:
         bus.close()
@@ -94,21 +101,20 @@ def _run_on_bus(args: argparse.Namespace, mission: Any, stop: Any, plog: Any,
 
 
 def _progress_reporter(args: argparse.Namespace) -> Callable[[dict[str, Any]], None]:
-    """The per-round callback: a ``ROUND`` ready line, and a log line every active round
-    (and every 50th)."""
+    """The per-round callback: a ``ROUND`` ready line; a log line every ``--progress-every``
+    rounds (with ``--verbose``: every active round, and every 50th)."""
+    every = max(0, getattr(args, "progress_every", PROGRESS_EVERY))
 
     def progress(info: dict[str, Any]) -> None:
         r, c = info["actor"]
-        ready_line(args, f"ROUND {info['t']} {info['active']} {info['accepted']} {r} {c}")
-        if info["active"] or info["t"] % 50 == 0:
-            log.info(
-                "actor: round %d, %d/%d payloads, actor at (%d, %d)",
-                info["t"],
-                info["accepted"],
-                info["active"],
-                r,
-                c,
-            )
+        t = info["t"]
+        ready_line(args, f"ROUND {t} {info['active']} {info['accepted']} {r} {c}")
+        verbose = args.verbose and (info["active"] or t % 50 == 0)
+        if verbose or (every and t % every == 0):
+            inbox = (f"{info['accepted']}/{info['active']} payloads" if info["active"]
+                     else "no Sensor active")
+            log.info("actor: round %d, %s, actor at (%d, %d)%s", t, inbox, r, c,
+                     ", the goal reached" if info.get("at_goal") else "")
 
     return progress
 
