@@ -23,6 +23,8 @@ from common.cli.lifecycle import install_stop, setup_logging
 from common.cli.runtime_args import (
     add_mission_arguments,
     add_zenoh_arguments,
+    dialled,
+    links_text,
     load_cli_mission,
     open_bus,
     ready_line,
@@ -120,7 +122,9 @@ def _run_on_bus(args: argparse.Namespace, mission: Any, body: Any, logic: Any,
     """Open this Sensor's bus, run the mission on it with ``body``, close the bus."""
     from sensor.runtime import run_sensor
 
-    bus, _, _, config = open_bus(args, mission, "sensor", f"sensor{args.id}")
+    bus, _, listening, config = open_bus(args, mission, "sensor", f"sensor{args.id}")
+    log.info("sensor %d: %s; waiting up to %.1f s for the Actor (presence token l/a)",
+             args.id, links_text(config, listening), mission.join_timeout_s)
     try:
         return run_sensor(
             mission,
@@ -131,6 +135,8 @@ def _run_on_bus(args: argparse.Namespace, mission: Any, body: Any, logic: Any,
             stop=stop,
             on_ready=lambda: ready_line(args, f"READY sensor {args.id}"),
             diagnose=lambda: tls_diagnosis(config),
+            dialled=dialled(config),
+            progress_every=args.progress_every,
         )
     finally:
         bus.close()

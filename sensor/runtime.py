@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -37,6 +37,7 @@ from common.transport.id_claims import Claim, claim_id
 from common.transport.link_model import ThrottledBus, TokenBucketLink
 from common.world import BodyError, SimulatedSensorBody, World
 from sensor.node import SensorLogic, SensorNode
+from sensor.runtime_log import PROGRESS_EVERY, gave_up, note_round
 
 log = logging.getLogger("tde.sensor")
 
@@ -230,6 +231,8 @@ def run_sensor(
     on_ready: Any = None,
     diagnose: Callable[[], Iterable[str]] | None = None,
     clock: Clock | None = None,
+    dialled: Sequence[str] = (),
+    progress_every: int = PROGRESS_EVERY,
 ) -> SensorReport:
     """Serve the mission as Sensor ``sensor_id`` on ``bus`` with ``body`` until it ends.
 
@@ -248,6 +251,7 @@ def run_sensor(
     for :func:`diagnose_after_s`; its lines are logged and kept in ``report.diagnosis``
     unless the Actor appeared meanwhile. ``clock`` times the waits and the link budget
     (default: the system's; a :class:`~common.transport.clock.VirtualClock` in tests).
+    ``dialled``, ``progress_every``: for the log lines only (:mod:`sensor.runtime_log`).
     """
     stop = stop or threading.Event()
     clock = clock or SystemClock()
@@ -264,7 +268,7 @@ def run_sensor(
         on_ready()
     try:
         report.outcome = _serve(mission, bus, node, metered, throttled, report, stop, poll_s,
-                                diagnose, clock, claim)
+                                diagnose, clock, claim, dialled, progress_every)
     finally:
         if throttled is not None:
             throttled.flush(2.0)
@@ -331,7 +335,7 @@ def _join(thread: threading.Thread, stop: threading.Event, timeout: float) -> No
 def _serve(mission: Mission, bus: Bus, node: SensorNode, metered: _MeteredBus,
            throttled: ThrottledBus | None, report: SensorReport, stop: threading.Event,
            poll_s: float, diagnose: Callable[[], Iterable[str]] | None,
-           clock: Clock, claim: Claim) -> str:
+           clock: Clock, claim: Claim, dialled: Sequence[str], every: int) -> str:
     sid = node.logic.sensor_id
     actor_seen = False
     began = lost_since = clock.now()  # not seen yet counts as lost since start
@@ -355,8 +359,7 @@ def _serve(mission: Mission, bus: Bus, node: SensorNode, metered: _MeteredBus,
                 diagnose = None
             limit = mission.actor_lost_s if actor_seen else mission.join_timeout_s
             if clock.now() - lost_since > limit:
-                log.warning("sensor %d: %s for %.1f s; stopping", sid,
-                            "the Actor has been gone" if actor_seen else "no Actor", limit)
+                log.warning("sensor %d: %s; stopping", sid, gave_up(actor_seen, limit, dialled))
                 if probe is not None:  # its findings belong in the report
                     _join(probe, stop, DIAGNOSIS_WAIT_S)
                 return "actor_lost"
@@ -379,6 +382,7 @@ def _serve(mission: Mission, bus: Bus, node: SensorNode, metered: _MeteredBus,
             payload_bytes=len(step.payload), position=list(step.position),
             compute_s=sent - started,
         ))
+        note_round(sid, report.rounds, every)
         log.debug("sensor %d: round %d theta=%d %d bits", sid, step.t, step.theta,
                   step.body_bits)
     return "stopped"
