@@ -112,9 +112,8 @@ def run_sim(args: argparse.Namespace) -> int:
 def run_experiment(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from common import figures
     from sim.cluster import executor_for
-    from sim.experiments import SCENARIOS, markdown_table, run_scenario
+    from sim.experiments import SCENARIOS, run_scenario, sigterm_interrupts
 
     if args.scenario == "link-budget":
         from sim.link_budget_cli import run_link_budget_cmd
@@ -136,14 +135,30 @@ def run_experiment(args: argparse.Namespace) -> int:
 
     out = args.out
     diagnoses: list[dict] | None = [] if args.diagnose else None
-    with executor_for(args.cluster) as executor, PartialRuns(out / "runs.partial.csv") as keep:
-        try:
-            rows, summary = run_scenario(scenario, grid, params, sims=args.sims, seed=args.seed,
-                                         workers=args.workers, progress=progress, on_run=keep,
-                                         pairs=args.pairs == "random", diagnoses=diagnoses,
-                                         executor=executor)
-        finally:
-            bar.close()  # before PartialRuns says what it kept
+    # written first: an interrupted experiment keeps it beside its runs.partial.csv
+    (out / "config.json").write_text(json.dumps(run_config(args, grid, params), indent=2) + "\n")
+    try:
+        with (sigterm_interrupts(), executor_for(args.cluster) as executor,
+              PartialRuns(out / "runs.partial.csv") as keep):
+            try:
+                rows, summary = run_scenario(
+                    scenario, grid, params, sims=args.sims, seed=args.seed,
+                    workers=args.workers, progress=progress, on_run=keep,
+                    pairs=args.pairs == "random", diagnoses=diagnoses, executor=executor)
+            finally:
+                bar.close()  # before PartialRuns says what it kept
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: PartialRuns said it in one line
+        return 130
+    _write_outputs(args, out, grid, rows, summary, diagnoses)
+    return 0
+
+
+def _write_outputs(args: argparse.Namespace, out: Path, grid: GridMap, rows: list[dict],
+                   summary: dict, diagnoses: list[dict] | None) -> None:
+    """An ended experiment's files (config.json is written at its start) and its table."""
+    from common import figures
+    from sim.experiments import markdown_table
+
     if diagnoses is not None:
         write_diagnoses(out / "diagnosis.jsonl", diagnoses, rows, summary)
     summary.update(seed=args.seed, map=grid.source)
@@ -153,14 +168,12 @@ def run_experiment(args: argparse.Namespace) -> int:
         writer.writerows(rows)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "table.md").write_text(markdown_table(summary))
-    (out / "config.json").write_text(json.dumps(run_config(args, grid, params), indent=2) + "\n")
     figures.ratio_bars(summary, out / "ratios.png")
     if args.json:
         print(json.dumps(summary))
     else:
         print(markdown_table(summary))
         print(f"wrote {out}/episodes.csv, summary.json, table.md, config.json, ratios.png")
-    return 0
 
 
 def write_diagnoses(path: Path, diagnoses: list[dict], rows: list[dict], summary: dict) -> None:
@@ -205,9 +218,14 @@ class PartialRuns:
         self._file.close()
         if kind is None or not self.count:
             self.path.unlink()
-        elif issubclass(kind, (KeyboardInterrupt, ClusterError)):  # Ctrl-C, lost scheduler
+        if kind is None:
+            return
+        if issubclass(kind, (KeyboardInterrupt, ClusterError)) and self.count:
+            # Ctrl-C, SIGTERM, a lost scheduler: one line
             print(f"interrupted: the {self.count} finished episode runs are in {self.path}",
                   file=sys.stderr)
+        elif issubclass(kind, KeyboardInterrupt):
+            print("interrupted: no episode run had finished", file=sys.stderr)
 
 
 def run_config(args: argparse.Namespace, grid: GridMap, params: Params) -> dict:

@@ -10,10 +10,11 @@ variance), predefined-path AS and FI (each the mean of both square directions). 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing
 import signal
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -264,6 +265,25 @@ def _map(tasks, grid, params, workers, progress, on_run=None, diagnoses=None,
             if progress:
                 progress(k + 1, len(tasks))
     return out
+
+
+@contextlib.contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt meanwhile (once; a second one during the clean-up is
+    ignored): ``tde experiment`` stops as on Ctrl-C, its pool's workers terminated."""
+    def interrupt(*_: object) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise KeyboardInterrupt
+
+    try:
+        saved = signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread: leave SIGTERM alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, saved)
 
 
 def _take_diagnosis(row: dict, diagnoses: list[dict] | None) -> dict:
