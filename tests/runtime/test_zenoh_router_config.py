@@ -80,6 +80,10 @@ def test_router_command_serves_until_sigterm() -> None:
             assert len(client.peers()) == 1
         router.send_signal(signal.SIGTERM)
         assert router.wait(timeout=10) == 0
+        first = router.stderr.readline().decode()
+        # the router says where it listens
+        assert first.startswith("router: router mode, zid ") and first.rstrip().endswith(
+            f"listening on {tcp_endpoint(port)}"), first
     finally:
         if router.poll() is None:
             router.kill()

@@ -14,6 +14,7 @@ import contextlib
 import json
 import threading
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -332,8 +333,10 @@ def _sn_resolution(config: zenoh.Config) -> str:
     return value if value in SN_BYTES else "32bit"
 
 
-def run_router(config: zenoh.Config, stop: threading.Event) -> None:
-    """Run a Zenoh session (normally ``mode: "router"``) until ``stop`` is set.
+def run_router(config: zenoh.Config, stop: threading.Event,
+               ready: Callable[[str], None] | None = None) -> None:
+    """Run a Zenoh session (normally ``mode: "router"``) until ``stop`` is set; ``ready``
+    gets one line once it is open: its mode, zid and the endpoints it listens on.
 
     Router mode works from Python, so no ``zenohd`` binary is needed:
     ``python -m common.transport.zenoh.bus deploy/router.json5 [--listen tcp/0.0.0.0:7448]``.
@@ -343,6 +346,11 @@ def run_router(config: zenoh.Config, stop: threading.Event) -> None:
     except zenoh.ZError as e:
         raise ZenohBusError(f"cannot open zenoh router session: {_zerr(e)}") from e
     try:
+        if ready is not None:
+            mode = json.loads(config.get_json("mode") or '"peer"')
+            listen = json.loads(config.get_json("listen/endpoints") or "[]")
+            ready(f"router: {mode} mode, zid {session.info.zid()}, listening on "
+                  f"{', '.join(map(str, listen)) or 'nothing'}")
         stop.wait()
     finally:
         session.close()
@@ -370,7 +378,8 @@ def _main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda *_: stop.set())
     try:
         settings = ZenohSettings(listen=tuple(args.listen)) if args.listen else None
-        run_router(make_config(settings, path=args.config), stop)
+        run_router(make_config(settings, path=args.config), stop,
+                   ready=lambda line: print(line, file=sys.stderr, flush=True))
     except TdeError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
