@@ -35,6 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="write Fig. 7-style snapshots at these rounds (needs --out)")
     p.add_argument("--out", type=Path, help="folder for summary.json and figures")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--record", type=Path, metavar="FILE.mcap",
+                   help="also write the episode as MCAP (Foxglove opens it; tde replay reads "
+                   "it back); needs pip install 'tde[record]' (docs/recording.md)")
     p.set_defaults(func=run_sim)
 
     e = sub.add_parser("experiment", help="run a scenario of the paper (Tables 1 and 2)")
@@ -50,6 +53,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "pip install 'tde[cluster]' (docs/deployment.md)")
     e.add_argument("--seed", type=nonneg_int, default=0)
     e.add_argument("--out", type=Path, default=Path("runs/experiment"))
+    e.add_argument("--resume", type=Path, metavar="DIR",
+                   help="continue the interrupted experiment in DIR (its config.json and "
+                   "runs.partial.csv; the same command, which must agree with config.json): "
+                   "only the missing episode runs are run, the files are an uninterrupted "
+                   "run's; DIR is the --out")
     e.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     e.add_argument("--pairs", choices=["fixed", "random"], default="fixed",
                    help="fixed: every episode uses --start/--goal (the paper's); random: "
@@ -83,8 +91,12 @@ def run_sim(args: argparse.Namespace) -> int:
         if not window_fits(s, (params.sensor_view,) * 2, grid.shape):
             raise UserError(f"Sensor start {s} is too close to the map edge for a "
                             f"{params.sensor_view}x{params.sensor_view} view")
-    res = run_episode(grid, params, m, starts, record=bool(args.snapshot or args.out),
-                      diagnose=True)
+    if args.record:
+        from sim.recording import check_record_path
+
+        check_record_path(args.record)
+    res = run_episode(grid, params, m, starts,
+                      record=bool(args.snapshot or args.out or args.record), diagnose=True)
     base = run_episode(grid, params, method("uninformed"))
     from common.codebook import default_codebook
 
@@ -99,6 +111,11 @@ def run_sim(args: argparse.Namespace) -> int:
         figures.write_episode_outputs(args.out, grid, res, summary, args.snapshot)
         figures.diagnosis(grid.values, res, args.out / "diagnosis.png", eps=params.eps,
                           uninformed_path=base.actor_path)
+    if args.record:
+        from sim.recording import write_recording
+
+        write_recording(args.record, grid, res, summary, snapshots=args.snapshot,
+                        eps=params.eps, uninformed_path=base.actor_path)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -119,6 +136,8 @@ def run_experiment(args: argparse.Namespace) -> int:
         from sim.link_budget_cli import run_link_budget_cmd
 
         return run_link_budget_cmd(args)
+    if args.resume is not None:
+        _check_resume_flags(args)
     grid, params = resolve_mission(args)
     scenario = SCENARIOS[args.scenario]
     tty = sys.stderr.isatty()
@@ -135,22 +154,47 @@ def run_experiment(args: argparse.Namespace) -> int:
 
     out = args.out
     diagnoses: list[dict] | None = [] if args.diagnose else None
-    # written first: an interrupted experiment keeps it beside its runs.partial.csv
-    (out / "config.json").write_text(json.dumps(run_config(args, grid, params), indent=2) + "\n")
+    done = _start_or_resume(args, grid, params)
     try:
         with (sigterm_interrupts(), executor_for(args.cluster) as executor,
-              PartialRuns(out / "runs.partial.csv") as keep):
+              PartialRuns(out / "runs.partial.csv", done) as keep):
             try:
                 rows, summary = run_scenario(
                     scenario, grid, params, sims=args.sims, seed=args.seed,
                     workers=args.workers, progress=progress, on_run=keep,
-                    pairs=args.pairs == "random", diagnoses=diagnoses, executor=executor)
+                    pairs=args.pairs == "random", diagnoses=diagnoses, executor=executor,
+                    done=done)
             finally:
                 bar.close()  # before PartialRuns says what it kept
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: PartialRuns said it in one line
         return 130
     _write_outputs(args, out, grid, rows, summary, diagnoses)
     return 0
+
+
+def _check_resume_flags(args: argparse.Namespace) -> None:
+    """``--resume DIR``: DIR is the --out; refuse what a resume cannot give."""
+    if args.scenario == "link-budget":
+        raise UserError("--resume continues scenario1, scenario2 and realmap, not link-budget")
+    if args.diagnose:
+        raise UserError("--resume cannot --diagnose: the runs already done have no diagnosis "
+                        "kept; run the experiment again with --diagnose instead")
+    if not args.resume.is_dir():
+        raise UserError(f"--resume {args.resume}: no such folder")
+    args.out = args.resume
+
+
+def _start_or_resume(args: argparse.Namespace, grid: GridMap, params: Params) -> list[dict]:
+    """A new experiment writes config.json first (an interrupted one keeps it beside its
+    runs.partial.csv); a resumed one checks it and returns the runs already done."""
+    config = run_config(args, grid, params)
+    if args.resume is None:
+        (args.out / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+        return []
+    from sim.resume import check_config, finished_runs
+
+    check_config(args.resume, config)
+    return finished_runs(args.resume)
 
 
 def _write_outputs(args: argparse.Namespace, out: Path, grid: GridMap, rows: list[dict],
@@ -195,15 +239,18 @@ def write_diagnoses(path: Path, diagnoses: list[dict], rows: list[dict], summary
 
 class PartialRuns:
     """Every finished episode run appended to ``path`` at once (one CSV row each), so an
-    interrupted experiment keeps them; removed once the experiment ends, or if it failed
-    before any run finished."""
+    interrupted experiment keeps them (``done``: those of a resumed one, first); removed
+    once the experiment ends, or if it failed before any run finished."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, done: list[dict] | None = None) -> None:
         self.path, self.count = path, 0
         self._writer: csv.DictWriter | None = None
+        self.done = done or []
 
     def __enter__(self) -> PartialRuns:
         self._file = self.path.open("w", newline="")
+        for row in self.done:  # a resumed experiment's: written back as they were read
+            self(row)
         return self
 
     def __call__(self, row: dict) -> None:

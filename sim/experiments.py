@@ -146,17 +146,19 @@ def run_scenario(
     pairs: bool = False,
     diagnoses: list[dict] | None = None,
     executor: Executor | None = None,
+    done: Sequence[dict] = (),
 ) -> tuple[list[dict], dict]:
     """Run every variant on ``sims`` episodes; returns (per-episode rows, summary).
     ``on_run`` gets each episode run's raw row as it ends (one per square direction).
     ``pairs``: each episode draws its own start and goal (:mod:`sim.pairs`).
     ``diagnoses``: a list that gets each run's diagnosis (actor.diagnosis, without the
     per-round lists), keyed by method, direction and sim. ``executor``: where the runs go
-    instead of the local pool (sim.cluster.DaskExecutor); the results are the same."""
+    instead of the local pool (sim.cluster.DaskExecutor); the results are the same.
+    ``done``: runs already finished (``--resume``, sim/resume.py), not run again."""
     if pairs:
         return _run_pairs(scenario, grid, params, sims=sims, seed=seed, workers=workers,
                           progress=progress, on_run=on_run, diagnoses=diagnoses,
-                          executor=executor)
+                          executor=executor, done=done)
     uninformed = run_episode(grid, params, method("uninformed"))
     c_max = uninformed.cost
     if not c_max > 0:  # before the episodes: r_cost = C / C_max would be undefined
@@ -166,7 +168,7 @@ def run_scenario(
     c_opt = full_knowledge_cost(grid, params)
     tasks = scenario_tasks(scenario, grid, params, sims=sims, seed=seed,
                            diagnose=diagnoses is not None)
-    raw = _map(tasks, grid, params, workers, progress, on_run, diagnoses, executor)
+    raw = _map(tasks, grid, params, workers, progress, on_run, diagnoses, executor, done)
     rows = merge_directions(raw, scenario, sims)
     return rows, summarise(rows, scenario, c_max, uninformed.reached_goal, c_opt=c_opt)
 
@@ -187,7 +189,8 @@ UNINFORMED = Variant("Uninformed", "uninformed")
 
 def _run_pairs(scenario: Scenario, grid: GridMap, params: Params, *, sims: int, seed: int,
                workers: int, progress, on_run, diagnoses: list[dict] | None = None,
-               executor: Executor | None = None) -> tuple[list[dict], dict]:
+               executor: Executor | None = None, done: Sequence[dict] = ()
+               ) -> tuple[list[dict], dict]:
     """:func:`run_scenario` with a start and goal per episode (sim.pairs): every episode
     has its own Uninformed run, C_max(i), and best path, C_opt(i); r_cost averages
     C(i) / C_max(i) (Eq. (time_ratio) with the episode's own C_max)."""
@@ -202,7 +205,7 @@ def _run_pairs(scenario: Scenario, grid: GridMap, params: Params, *, sims: int, 
         tasks.append((UNINFORMED, "", i, [], pair, False))
         for v in scenario.variants:
             tasks.extend((v, d, i, starts, pair, diagnoses is not None) for d in v.directions)
-    raw = _map(tasks, grid, params, workers, progress, on_run, diagnoses, executor)
+    raw = _map(tasks, grid, params, workers, progress, on_run, diagnoses, executor, done)
     base = {r["sim"]: r for r in raw if r["method"] == UNINFORMED.label}
     bad = [i for i, r in sorted(base.items()) if not r["cost"] > 0]
     if bad:
@@ -233,37 +236,37 @@ def full_knowledge_cost(grid: GridMap, params: Params) -> float:
 
 
 def _map(tasks, grid, params, workers, progress, on_run=None, diagnoses=None,
-         executor=None) -> list[dict]:
-    out: list[dict] = []
-    if executor is not None:
-        def take(_k: int, row: dict) -> None:
-            out.append(_take_diagnosis(row, diagnoses))
-            if on_run:
-                on_run(row)
-            if progress:
-                progress(len(out), len(tasks))
+         executor=None, done: Sequence[dict] = ()) -> list[dict]:
+    """Every task's row (any order); those of ``done`` (finished runs, sim/resume.py) are
+    taken as they are and not run again."""
+    out: list[dict] = list(done)
+    kept = {(r["method"], r["direction"], r["sim"]) for r in done}
+    total = len(tasks)
+    tasks = [t for t in tasks if (t[0].label, t[1], t[2]) not in kept]
 
-        executor(run_shared_task, tasks, shared_data(grid, params), take)
+    def take(row: dict) -> None:
+        out.append(_take_diagnosis(row, diagnoses))
+        if on_run:
+            on_run(row)
+        if progress:
+            progress(len(out), total)
+
+    if not tasks:
+        return out
+    if executor is not None:
+        executor(run_shared_task, tasks, shared_data(grid, params), lambda _k, row: take(row))
         return out
     workers = min(workers, len(tasks))  # no idle processes
     if workers <= 1:
         _init_worker(grid.values, grid.source, params)
-        for k, task in enumerate(tasks):
-            out.append(_take_diagnosis(_run_task(task), diagnoses))
-            if on_run:
-                on_run(out[-1])
-            if progress:
-                progress(k + 1, len(tasks))
+        for task in tasks:
+            take(_run_task(task))
         return out
     ctx = multiprocessing.get_context("spawn")
     with ctx.Pool(workers, initializer=_init_pool_worker,
                   initargs=(np.asarray(grid.values), grid.source, params)) as pool:
-        for k, row in enumerate(pool.imap_unordered(_run_task, tasks)):
-            out.append(_take_diagnosis(row, diagnoses))
-            if on_run:
-                on_run(row)
-            if progress:
-                progress(k + 1, len(tasks))
+        for row in pool.imap_unordered(_run_task, tasks):
+            take(row)
     return out
 
 
