@@ -1,7 +1,8 @@
 """The ``tde`` command: one entry point, one subcommand per job (the top of the layering).
 
 Each subcommand lives with the role it starts and exposes ``register(subparsers)``:
-``tde sim`` / ``tde experiment`` (:mod:`sim.cli`), ``tde vehicle`` (:mod:`sim.vehicle.cli`),
+``tde sim`` / ``tde experiment`` (:mod:`sim.cli`), ``tde replay`` (:mod:`sim.replay_cli`),
+``tde vehicle`` (:mod:`sim.vehicle.cli`),
 ``tde bench`` (:mod:`bench.cli`), ``tde demo`` (:mod:`sim.demo`) and the runtime's
 ``tde actor`` / ``tde sensor`` / ``tde launch`` (:mod:`sim.runtime_cli`: :mod:`actor.cli`,
 :mod:`sensor.cli`, :mod:`sim.launch`). This file only wires them; the registering modules
@@ -20,7 +21,7 @@ from common.cli.lifecycle import run_parsed
 def build_parser() -> argparse.ArgumentParser:
     from bench import cli as bench_cli
     from sim import cli as sim_cli
-    from sim import demo, runtime_cli
+    from sim import demo, replay_cli, runtime_cli
     from sim.vehicle import cli as vehicle_cli
 
     parser = argparse.ArgumentParser(
@@ -28,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Task-driven exploration with map compression and sharing.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for module in (sim_cli, vehicle_cli, bench_cli, demo, runtime_cli):
+    for module in (sim_cli, replay_cli, vehicle_cli, bench_cli, demo, runtime_cli):
         module.register(sub)
     return parser
 

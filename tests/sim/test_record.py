@@ -1,0 +1,72 @@
+"""``tde sim --record FILE.mcap`` and ``tde replay FILE.mcap`` (sim.recording)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from deploy.main import main
+
+mcap_reader = pytest.importorskip("mcap.reader")
+
+SMALL = ["--map-size", "32", "--start", "2,2", "--goal", "28,28", "--set", "T=6",
+         "--sensors", "2"]
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    d = tmp_path_factory.mktemp("record")
+    code = main(["sim", *SMALL, "--snapshot", "3", "--record", str(d / "f.mcap"),
+                 "--out", str(d / "a")])
+    assert code == 0
+    return d
+
+
+def test_replay_gives_the_same_summary_and_figures(recorded, capsys) -> None:
+    capsys.readouterr()
+    assert main(["replay", str(recorded / "f.mcap"), "--out", str(recorded / "b")]) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    a, b = recorded / "a", recorded / "b"
+    assert json.loads((a / "summary.json").read_text()) == json.loads(
+        (b / "summary.json").read_text())
+    assert line.startswith("tde: reached_goal=")
+    pngs = sorted(p.name for p in a.glob("*.png"))
+    assert "snapshot_t3.png" in pngs and "decoded.png" in pngs and "diagnosis.png" in pngs
+    assert sorted(p.name for p in b.glob("*.png")) == pngs
+    for name in pngs:  # drawn by the same functions from the same data
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def test_the_file_has_foxglove_schemas_and_one_rounds_message_per_round(recorded) -> None:
+    summary = json.loads((recorded / "a" / "summary.json").read_text())
+    with (recorded / "f.mcap").open("rb") as f:
+        s = mcap_reader.make_reader(f).get_summary()
+    counts = s.statistics.channel_message_counts
+    by_topic = {c.topic: (s.schemas[c.schema_id].name, c.message_encoding, counts[i])
+                for i, c in s.channels.items()}
+    rounds = by_topic["/tde/rounds"][2]
+    assert rounds == summary["steps"] >= 1  # one round per step to the goal or T + 1
+    for topic in ("/map/true", "/map/estimate", "/map/uncertainty"):
+        assert by_topic[topic] == ("foxglove.Grid", "json", 1)
+    assert by_topic["/scene"] == ("foxglove.SceneUpdate", "json", rounds)
+    assert by_topic["/actor/fix"] == ("foxglove.LocationFix", "json", rounds)
+    assert by_topic["/sensors/1/fix"][0] == "foxglove.LocationFix"
+    assert by_topic["/log"][0] == "foxglove.Log"
+    assert by_topic["/tde/summary"][2] == 1
+    with (recorded / "f.mcap").open("rb") as f:
+        msgs = [json.loads(m.data) for _, _, m in
+                mcap_reader.make_reader(f).iter_messages(topics=["/tde/summary"])]
+    assert msgs == [summary]
+
+
+@pytest.mark.parametrize("cut", ["garbage", "truncated"])
+def test_a_bad_file_is_one_line_exit_2(recorded, tmp_path, capsys, cut) -> None:
+    bad = tmp_path / "bad.mcap"
+    data = (recorded / "f.mcap").read_bytes()
+    bad.write_bytes(b"not an mcap file\n" if cut == "garbage" else data[: len(data) // 2])
+    capsys.readouterr()
+    assert main(["replay", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tde replay: error: ") and str(bad) in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
