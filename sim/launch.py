@@ -29,6 +29,7 @@ from typing import IO, Any
 
 from common.cli.argtypes import make_out_dir, rounds
 from common.errors import TdeError, UserError
+from sim.parent_death import die_with_parent
 
 ROOT = Path(__file__).resolve().parents[1]
 GRACE_S = 10.0
@@ -82,6 +83,7 @@ class Launch:
                 [sys.executable, "-m", "sim.runtime_cli", *argv],
                 stdin=subprocess.DEVNULL, stdout=subprocess.PIPE if stdout_lines else logf,
                 stderr=logf, env=env, start_new_session=True,
+                preexec_fn=die_with_parent(),  # SIGTERM when the launcher dies, even SIGKILLed
             )
         child = Child(role, proc, log_path)
         self.children.append(child)
@@ -114,7 +116,8 @@ class Launch:
             log_path = self.workdir / "logs" / f"vehicle{sid}.log"
             log_path.parent.mkdir(parents=True, exist_ok=True)
             with open(log_path, "ab") as logf:
-                vp = start_vehicle(sysid=sid, extra_args=extra, stderr=logf)
+                vp = start_vehicle(sysid=sid, extra_args=extra, stderr=logf,
+                                   with_parent=True)
             self.vehicle_procs.append(vp)
             out[sid] = vp.endpoint
             print(f"launch INFO vehicle for Sensor {sid}: attach a ground station with "

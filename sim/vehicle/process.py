@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from common.errors import TdeError
+from sim.parent_death import die_with_parent
 
 _ROOT = Path(__file__).resolve().parents[2]
 _CLIENT_SCHEME = {"udpin": "udpout", "tcpin": "tcp", "udpout": "udpin", "tcp": "tcpin"}
@@ -110,11 +111,14 @@ def start_vehicle(
     ready_timeout: float = 20.0,
     python: str = sys.executable,
     stderr: IO[Any] | int | None = None,
+    with_parent: bool = False,
 ) -> VehicleProcess:
     """Start ``tde vehicle`` for ``sysid`` on a free ``transport`` ("udp" or "tcp") port.
 
     ``extra_args`` are further ``tde vehicle`` flags (``--speedup 10``, ``--lockstep``,
-    ``--signing-key ...``); ``stderr`` is where its log goes (default: inherited)."""
+    ``--signing-key ...``); ``stderr`` is where its log goes (default: inherited);
+    ``with_parent``: on Linux it gets SIGTERM when this process dies, SIGKILLed included
+    (:mod:`sim.parent_death`; call from the thread that outlives it, the main one)."""
     if transport not in ("udp", "tcp"):
         raise VehicleProcessError(f"transport must be 'udp' or 'tcp', got {transport!r}")
     cmd = [python, "-m", "sim.vehicle.cli", "--id", str(sysid),
@@ -122,7 +126,7 @@ def start_vehicle(
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_ROOT), env.get("PYTHONPATH")) if p)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=stderr, stdin=subprocess.DEVNULL,
-                            env=env)
+                            env=env, preexec_fn=die_with_parent() if with_parent else None)
     try:
         line = _read_ready(proc, ready_timeout)
     except BaseException:
