@@ -42,6 +42,10 @@ def run_actor_cmd(args: argparse.Namespace) -> int:
     mission = load_cli_mission(args)
     if args.out:
         make_out_dir(args.out)
+    if args.record:
+        from actor.recording import check_record_path
+
+        check_record_path(args.record)
     plog, recovered, contents = _open_payload_log(args, mission)
     stop = install_stop(args)
     run = _run_on_bus(args, mission, stop, plog, recovered)
@@ -52,6 +56,11 @@ def run_actor_cmd(args: argparse.Namespace) -> int:
         rec["recovery"] = {**(rec["recovery"] or {}), **recovery_summary(contents)}
     if args.out:
         write_actor_outputs(args.out, mission, run, args.snapshot, figures=args.figures)
+    if args.record:
+        from actor.recording import write_recording
+
+        write_recording(args.record, mission.grid, run.result, run.summary,
+                        snapshots=args.snapshot, eps=mission.params.eps)
     ready_line(args, "DONE")
     return _print_summary(args, run.summary)
 
@@ -88,7 +97,7 @@ def _run_on_bus(args: argparse.Namespace, mission: Any, stop: Any, plog: Any,
             stop=stop,
             progress=_progress_reporter(args),
             framing=framing,
-            record=bool(args.out),
+            record=bool(args.out or args.record),
             baseline=not args.no_baseline,
             payload_log=plog,
             recovered=recovered,
@@ -190,6 +199,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="skip the in-process Uninformed run (uninformed_cost is null)",
     )
     a.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    a.add_argument(
+        "--record",
+        type=Path,
+        metavar="FILE.mcap",
+        help="also write the episode as MCAP (tde replay reads it back; docs/recording.md)",
+    )
     a.add_argument(
         "--log",
         type=Path,

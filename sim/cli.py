@@ -92,7 +92,7 @@ def run_sim(args: argparse.Namespace) -> int:
             raise UserError(f"Sensor start {s} is too close to the map edge for a "
                             f"{params.sensor_view}x{params.sensor_view} view")
     if args.record:
-        from sim.recording import check_record_path
+        from actor.recording import check_record_path
 
         check_record_path(args.record)
     res = run_episode(grid, params, m, starts,
@@ -112,7 +112,7 @@ def run_sim(args: argparse.Namespace) -> int:
         figures.diagnosis(grid.values, res, args.out / "diagnosis.png", eps=params.eps,
                           uninformed_path=base.actor_path)
     if args.record:
-        from sim.recording import write_recording
+        from actor.recording import write_recording
 
         write_recording(args.record, grid, res, summary, snapshots=args.snapshot,
                         eps=params.eps, uninformed_path=base.actor_path)

@@ -1,6 +1,6 @@
 """``tde replay FILE.mcap``: an episode recorded by ``tde sim --record``, read back; its
 summary line (or JSON), and with ``--out`` its summary.json and the figures ``tde sim
---out`` draws (:mod:`common.figures`), from the recording alone (:mod:`sim.recording`)."""
+--out`` draws (:mod:`common.figures`), from the recording alone (:mod:`actor.recording`)."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_replay(args: argparse.Namespace) -> int:
-    from sim.recording import read_recording
+    from actor.recording import read_recording
 
     rec = read_recording(args.file)
     if args.out:

@@ -1,4 +1,4 @@
-"""``tde sim --record FILE.mcap`` and ``tde replay FILE.mcap`` (sim.recording)."""
+"""``tde sim --record FILE.mcap`` and ``tde replay FILE.mcap`` (actor.recording)."""
 
 from __future__ import annotations
 
@@ -70,3 +70,55 @@ def test_a_bad_file_is_one_line_exit_2(recorded, tmp_path, capsys, cut) -> None:
     err = capsys.readouterr().err
     assert err.startswith("tde replay: error: ") and str(bad) in err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_an_actor_run_records_and_replays(tmp_path) -> None:
+    """``tde actor --record``: the runtime's ActorRun (in virtual time over the in-memory
+    hub, two simulated Sensors) written and read back, the same summary and rounds."""
+    from actor.recording import read_recording, write_recording
+    from actor.runtime import run_actor
+    from common.messages import sensor_presence_key
+    from common.mission import Mission
+    from common.transport.bus import InMemoryHub
+    from common.transport.clock import VirtualClock
+    from common.world import World
+    from sensor.node import SensorNode
+    from sensor.runtime import SimulatedBody, sensor_logic
+
+    m = Mission(seed=1, map_size=(32, 32)).override(
+        sensors=2, sets=("T=3", "start=[3, 14]", "goal=[22, 25]"))
+    hub, p = InMemoryHub(), m.run_params()
+    world = World(m.grid, actor_view=p.actor_view, sensor_view=p.sensor_view)
+    nodes = {}
+    for sid in (1, 2):
+        logic, start = sensor_logic(m, sid)
+        bus = hub.bus(f"sensor{sid}")
+        nodes[sid] = SensorNode(logic, bus, SimulatedBody(world, start))
+        bus.declare_token(sensor_presence_key(sid))
+
+    def idle() -> None:
+        for sid, node in list(nodes.items()):
+            node.poll()
+            if node.done:
+                nodes.pop(sid).bus.close()
+
+    run = run_actor(m, hub.bus("actor"), baseline=False, clock=VirtualClock(idle=idle))
+    write_recording(tmp_path / "actor.mcap", m.grid, run.result, run.summary,
+                    snapshots=[], eps=p.eps)
+    rec = read_recording(tmp_path / "actor.mcap")
+    assert rec.summary == json.loads(json.dumps(run.summary))
+    assert rec.result.rounds == run.result.rounds and len(rec.result.rounds) >= 1
+    assert rec.result.actor_path == [tuple(c) for c in run.result.actor_path]
+    assert (rec.result.estimate == run.result.estimate).all()
+    assert main(["replay", str(tmp_path / "actor.mcap"), "--out", str(tmp_path / "b")]) == 0
+    assert (tmp_path / "b" / "decoded.png").exists()
+
+
+def test_plain_runs_never_import_mcap() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys; from deploy.main import build_parser; build_parser(); "
+            "import sim.cli, sim.replay_cli, actor.cli; "
+            "assert 'mcap' not in sys.modules and 'actor.recording' not in sys.modules")
+    assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0

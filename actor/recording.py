@@ -1,6 +1,7 @@
-"""An episode as an MCAP file (``tde sim --record``) and read back (``tde replay``).
+"""An episode as an MCAP file (``tde sim --record``, ``tde actor --record``) and read back
+(``tde replay``).
 
-Foxglove's well-known schemas, JSON-encoded (:mod:`sim.foxglove_schemas`), so Foxglove
+Foxglove's well-known schemas, JSON-encoded (:mod:`common.foxglove_schemas`), so Foxglove
 opens the file as it is: ``/map/true``, ``/map/estimate``, ``/map/uncertainty``
 (``foxglove.Grid``, FLOAT64, one cell per metre, ``x`` = column, ``y`` = row: row 0 at
 ``y = 0``), ``/scene`` (``foxglove.SceneUpdate`` per round: the Actor's route, its plan,
@@ -24,9 +25,9 @@ import numpy as np
 
 from actor.diagnosis import RoundDiagnosis
 from actor.result import EpisodeResult, RoundRecord
+from common import foxglove_schemas as fx
 from common.errors import TdeError, UserError
 from common.grid import Cell, GridMap
-from sim import foxglove_schemas as fx
 
 _NS = 1_000_000_000
 _BLUE, _GREEN = (0.12, 0.47, 0.71, 1.0), (0.17, 0.63, 0.17, 1.0)

@@ -1,4 +1,4 @@
-"""JSON Schemas of the Foxglove well-known messages a recording uses (:mod:`sim.recording`).
+"""JSON Schemas of the Foxglove well-known messages a recording uses (:mod:`actor.recording`).
 
 Foxglove picks its panels by the schema *name* (``foxglove.Grid``, ...); the messages are
 JSON (``message_encoding`` ``json``), bytes fields base64, as Foxglove reads them. Only the
