@@ -279,6 +279,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--log", type=Path, metavar="FILE",
                    help="the Actor's payload log (tde actor --log): replayed if FILE exists")
+    p.add_argument("--record", type=Path, metavar="FILE.mcap",
+                   help="the episode as MCAP (tde actor --record; docs/recording.md)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -297,8 +299,9 @@ def run(args: argparse.Namespace) -> int:
         actor_args += ["--figures"]
         if args.snapshot:
             actor_args += ["--snapshot", ",".join(map(str, args.snapshot))]
-    if args.log is not None:
-        actor_args += ["--log", str(args.log.resolve())]
+    for flag in ("log", "record"):  # the Actor's files, wherever the children run
+        if getattr(args, flag) is not None:
+            actor_args += [f"--{flag}", str(getattr(args, flag).resolve())]
     launch = Launch(mission_args=mission_argv(args), workdir=workdir,
                     sensor_ids=mission.sensor_ids, actor_args=actor_args)
     try:

@@ -112,6 +112,30 @@ def test_an_actor_run_records_and_replays(tmp_path) -> None:
     assert (rec.result.estimate == run.result.estimate).all()
     assert main(["replay", str(tmp_path / "actor.mcap"), "--out", str(tmp_path / "b")]) == 0
     assert (tmp_path / "b" / "decoded.png").exists()
+    # a well-formed file whose summary lacks what the summary line needs: typed, exit 2
+    write_recording(tmp_path / "odd.mcap", m.grid, run.result, {"runtime": 1},
+                    snapshots=[], eps=p.eps)
+    assert main(["replay", str(tmp_path / "odd.mcap")]) == 2
+
+
+@pytest.mark.system
+@pytest.mark.zenoh
+def test_tde_launch_records_the_actors_episode(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    f = tmp_path / "l.mcap"
+    run = subprocess.run([sys.executable, "-m", "deploy.main", "launch", "--sensors", "2",
+                          "--set", "T=3", "--record", str(f), "--json"],
+                         capture_output=True, text=True, timeout=240)
+    assert run.returncode == 0, run.stderr[-3000:]
+    launched = json.loads(run.stdout)
+    out = subprocess.run([sys.executable, "-m", "deploy.main", "replay", str(f), "--json"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    s = json.loads(out.stdout)
+    assert s["actor_path"] == launched["actor_path"] and s["cost"] == launched["cost"]
+    assert s["verdicts"]["accepted"] == 2 * 4
 
 
 def test_plain_runs_never_import_mcap() -> None:
