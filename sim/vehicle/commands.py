@@ -20,6 +20,7 @@ from common.mavlink import ml
 from common.mavlink.protocol import MAV_CMD_TDE_STEP, MAX_LOCKSTEP_MS
 from common.vehicle_limits import MAX_STEP_S
 from sim.vehicle import kinematics as kin
+from sim.vehicle.links import only_to
 from sim.vehicle.missions import MissionProtocol
 from sim.vehicle.telemetry import AUTOPILOT_VERSION, HOME_POSITION, Telemetry, vehicle_params
 from sim.vehicle.vehicle_view import VehicleView
@@ -155,7 +156,8 @@ class CommandHandler:
 
     def _ack(self, conn: Any, cmd: Command, reply: Reply) -> None:
         p2 = max(-(2**31), min(2**31 - 1, reply.param2))
-        conn.mav.command_ack_send(cmd.command, reply.result, 0, p2, cmd.src[0], cmd.src[1])
+        with only_to(conn, self.v.sender):  # to the peer that asked, not every client
+            conn.mav.command_ack_send(cmd.command, reply.result, 0, p2, cmd.src[0], cmd.src[1])
         self.v.stats.acks[ml.enums["MAV_RESULT"][reply.result].name] += 1
         if reply.after is not None:
             reply.after()

@@ -3,7 +3,11 @@ as bound (:func:`bound_endpoint`), and freeing a ``tcpin`` slot whose client hun
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import socket
+import time
+from collections.abc import Iterator
 from typing import Any
 
 from common.mavlink import mavutil
@@ -67,3 +71,35 @@ def reap_closed_tcp(conn: Any) -> None:
         conn.port.close()
         conn.port = None
         conn.fd = conn.listen.fileno()
+
+
+@contextlib.contextmanager
+def only_to(conn: Any, address: Any) -> Iterator[None]:
+    """Meanwhile a ``udpin`` link writes to ``address`` alone (pymavlink writes to every
+    client that ever sent to it): an answer goes to the peer that asked, so a ground
+    station sharing the Sensor's endpoint is not sent every lockstep COMMAND_ACK. Other
+    links, or an address not among the clients, are left as they are."""
+    clients = getattr(conn, "clients", None)
+    if not isinstance(clients, set) or address not in clients or len(clients) == 1:
+        yield
+        return
+    conn.clients = {address}
+    try:
+        yield
+    finally:
+        conn.clients = clients  # one that wrote meanwhile was added to both: keep the set
+
+
+def recv_from(conn: Any) -> tuple[bytes, Any]:
+    """One datagram of a UDP link and its sender's address (``b""``, None: none waiting);
+    pymavlink's ``mavudp.recv``, which keeps no sender for a ``udpin`` link."""
+    try:
+        data, address = conn.port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)
+    except OSError as e:
+        if e.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+            return b"", None
+        raise
+    if conn.udp_server:
+        conn.clients.add(address)
+        conn.clients_last_alive[address] = time.time()
+    return data, address

@@ -35,7 +35,7 @@ from sim.vehicle.commands import CommandHandler
 from sim.vehicle.config import VehicleConfig
 from sim.vehicle.links import bound_endpoint as bound_endpoint  # re-exported
 from sim.vehicle.links import open_link as open_link  # re-exported
-from sim.vehicle.links import reap_closed_tcp
+from sim.vehicle.links import reap_closed_tcp, recv_from
 from sim.vehicle.telemetry import Telemetry, statustext_chunks
 from sim.vehicle.vehicle_view import VehicleStats as VehicleStats  # re-exported
 
@@ -78,6 +78,7 @@ class Vehicle:
         self._stop: Any = None
         self._lag_warned = False
         self._statustext_id = 0
+        self.sender: Any = None  # the address of the message being handled (UDP)
         self.links: list[Any] = []
         try:
             for i, ep in enumerate(endpoints):
@@ -144,16 +145,19 @@ class Vehicle:
         handled = 0
         for conn in self.links:
             reap_closed_tcp(conn)
-            for msg in self._read(conn, max_messages):
+            for msg, sender in self._read(conn, max_messages):
                 handled += 1
+                self.sender = sender  # where this message's answers go (links.only_to)
                 self._dispatch(conn, msg)
+        self.sender = None
         return handled
 
-    def _read(self, conn: Any, max_messages: int) -> list[Any]:
-        """Messages waiting on ``conn``. A UDP datagram is parsed on its own: bytes left
-        over are a truncated packet and are dropped, so they cannot swallow the start of
-        the next datagram (pymavlink would keep them in the parser)."""
-        out: list[Any] = []
+    def _read(self, conn: Any, max_messages: int) -> list[tuple[Any, Any]]:
+        """Messages waiting on ``conn``, each with its sender's address (UDP; else None).
+        A UDP datagram is parsed on its own: bytes left over are a truncated packet and are
+        dropped, so they cannot swallow the start of the next datagram (pymavlink would keep
+        them in the parser)."""
+        out: list[tuple[Any, Any]] = []
         udp = isinstance(conn, mavutil.mavudp)
         parser = conn.mav
         while len(out) < max_messages:
@@ -162,12 +166,12 @@ class Vehicle:
                     msg = conn.recv_msg()
                     if msg is None:
                         break
-                    out.append(msg)
+                    out.append((msg, None))
                     continue
-                data = conn.recv()
+                data, sender = recv_from(conn)
                 if not data:
                     break
-                out.extend(parser.parse_buffer(bytearray(data)) or [])
+                out.extend((m, sender) for m in parser.parse_buffer(bytearray(data)) or [])
             except (OSError, ml.MAVError, ValueError) as e:
                 self.stats.malformed += 1
                 log.debug("receive error: %s", e)

@@ -50,6 +50,8 @@ class VehicleView(Protocol):
     stats: VehicleStats
     #: Physics steps done since start.
     steps: int
+    #: The address of the message being handled (UDP), where its answers go.
+    sender: Any
 
     @property
     def sim_time_s(self) -> float: ...
