@@ -36,7 +36,12 @@ from sim.vehicle.config import VehicleConfig
 from sim.vehicle.links import bound_endpoint as bound_endpoint  # re-exported
 from sim.vehicle.links import open_link as open_link  # re-exported
 from sim.vehicle.links import reap_closed_tcp, recv_from
-from sim.vehicle.telemetry import Telemetry, statustext_chunks
+from sim.vehicle.telemetry import (
+    GLOBAL_POSITION_INT,
+    HEARTBEAT,
+    Telemetry,
+    statustext_chunks,
+)
 from sim.vehicle.vehicle_view import VehicleStats as VehicleStats  # re-exported
 
 log = logging.getLogger("tde.vehicle")
@@ -53,6 +58,10 @@ SERVICE_BUDGET_S = 0.04
 CHECK_EVERY_STEPS = 64
 #: Lag (in wall seconds' worth of simulated time) past which the vehicle warns, once.
 LAG_WARN_WALL_S = 1.0
+#: Wall seconds without a command after which a stepped lockstep vehicle (its Sensor done,
+#: or waiting) keeps sending HEARTBEAT and GLOBAL_POSITION_INT at ``heartbeat_hz``.
+KEEPALIVE_IDLE_S = 2.0
+IDLE_TEXT = "Lockstep idle: heartbeat and position go on"  # one STATUSTEXT
 
 
 # -- the vehicle -------------------------------------------------------------------------
@@ -79,6 +88,8 @@ class Vehicle:
         self._lag_warned = False
         self._statustext_id = 0
         self.sender: Any = None  # the address of the message being handled (UDP)
+        self._last_command = self._last_keepalive = time.monotonic()
+        self._idle_said = False
         self.links: list[Any] = []
         try:
             for i, ep in enumerate(endpoints):
@@ -195,6 +206,8 @@ class Vehicle:
             return  # our own echo
         self.stats.messages += 1
         self._heard()
+        if mtype in ("COMMAND_LONG", "COMMAND_INT"):
+            self._last_command = time.monotonic()
         try:
             self.commands.dispatch(conn, msg)
         except ENCODING_ERRORS as e:
@@ -238,6 +251,7 @@ class Vehicle:
         if self.config.lockstep:
             self.wait_input(max_wait_s)
             self.handle_incoming()
+            self._keep_alive()
             return
         next_step = (self.steps + 1) * self.config.physics_dt_s
         wait = (next_step - self.clock.now()) / self.clock.factor
@@ -248,6 +262,21 @@ class Vehicle:
                                   deadline=time.monotonic() + SERVICE_BUDGET_S)
         self._note_lag((due - done) * self.config.physics_dt_s)
         self.check_failsafe()
+
+    def _keep_alive(self) -> None:
+        """Lockstep, stepped before and no command for :data:`KEEPALIVE_IDLE_S` wall s:
+        HEARTBEAT and GLOBAL_POSITION_INT at ``heartbeat_hz`` in wall time, so a ground
+        station does not lose the vehicle once its Sensor is done; said once (STATUSTEXT)."""
+        now = time.monotonic()
+        if self.steps == 0 or now - self._last_command < KEEPALIVE_IDLE_S:
+            return
+        if not self._idle_said:
+            self._idle_said = True
+            self.statustext(ml.MAV_SEVERITY_INFO, IDLE_TEXT)
+        if now - self._last_keepalive >= 1.0 / self.config.heartbeat_hz:
+            self._last_keepalive = now
+            self.telemetry.send(HEARTBEAT)
+            self.telemetry.send(GLOBAL_POSITION_INT)
 
     def _note_lag(self, lag_s: float) -> None:
         """Record how far (simulated s) the physics lags the clock; warn once past
