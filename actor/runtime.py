@@ -119,7 +119,7 @@ class ActorRuntime(Exchange):
             log.warning("actor: starting without Sensors %s (no presence token %s after "
                         "%.1f s%s)", self.missing_at_start,
                         ", ".join(map(sensor_presence_key, self.missing_at_start)),
-                        self.mission.join_timeout_s, _reached_at(self.endpoints))
+                        self.mission.join_timeout_s, reached_at(self.endpoints))
 
     def _track(self, t: int, before: set[int], now: set[int]) -> None:
         for sid in sorted(now - before):
@@ -330,7 +330,7 @@ class ActorRuntime(Exchange):
                        "actor": list(self.logic.position), "at_goal": self.logic.at_goal})
 
 
-def _reached_at(endpoints: list[str]) -> str:
+def reached_at(endpoints: list[str]) -> str:
     """The join timeout's note: where the Sensors reach this Actor; the TLS hint with a
     ``tls/`` endpoint only."""
     if not endpoints:

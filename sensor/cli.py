@@ -60,7 +60,8 @@ def tls_diagnosis(config: Any) -> Iterator[str]:
 
 def run_sensor_cmd(args: argparse.Namespace) -> int:
     from common.world import World
-    from sensor.runtime import SimulatedBody, fly_vehicle, land_vehicle, sensor_logic
+    from sensor.runtime import SimulatedBody, sensor_logic
+    from sensor.vehicle_body import fly_vehicle, land_vehicle
 
     setup_logging(args, f"sensor{args.id}")
     mission = load_cli_mission(args)

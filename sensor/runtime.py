@@ -4,7 +4,7 @@
 ``tde sensor``, the in-memory hub in tests) and builds the node logic as every runner
 does (:meth:`~sensor.node.SensorLogic.for_method`), so a lossless distributed run gives
 the in-process result bit for bit. Bodies: :class:`common.world.SimulatedSensorBody`
-(direct kinematics) or :class:`VehicleBody`, a MAVLink copter through
+(direct kinematics) or :class:`sensor.vehicle_body.VehicleBody`, a MAVLink copter through
 :class:`~sensor.vehicle_link.VehicleLink` (lockstep: deterministic).
 """
 
@@ -17,11 +17,8 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-import numpy as np
-
 from common.codebook import Codebook, default_codebook
 from common.codec import PayloadFormat
-from common.errors import TdeError
 from common.grid import Cell
 from common.messages import (
     ACTOR_PRESENCE_KEY,
@@ -35,9 +32,10 @@ from common.transport.bus import Bus, ForwardingBus
 from common.transport.clock import Clock, SystemClock
 from common.transport.id_claims import Claim, claim_id
 from common.transport.link_model import ThrottledBus, TokenBucketLink
-from common.world import BodyError, SimulatedSensorBody, World
+from common.world import BodyError, SimulatedSensorBody
 from sensor.node import SensorLogic, SensorNode
 from sensor.runtime_log import PROGRESS_EVERY, gave_up, note_round
+from sensor.vehicle_body import VehicleBody
 
 log = logging.getLogger("tde.sensor")
 
@@ -109,94 +107,7 @@ def sensor_logic(mission: Mission, sensor_id: int, codebook: Codebook | None = N
 
 # ------------------------------------------------------------------ bodies
 SimulatedBody = SimulatedSensorBody  # direct kinematics on the mission map
-
-
-class VehicleBody:
-    """A Sensor body that flies a MAVLink copter: position from telemetry, one setpoint a move.
-
-    ``link`` is a connected :class:`~sensor.vehicle_link.VehicleLink` whose GeoFrame
-    matches the map; ``move_timeout_s`` is vehicle seconds per cell of a move
-    (:meth:`move_timeout`). A move not REACHED is counted and logged; the next round
-    senses wherever the telemetry then says the vehicle is.
-    """
-
-    def __init__(self, link: Any, world: World, *, move_timeout_s: float = 30.0) -> None:
-        self.link = link
-        self.world = world
-        self.move_timeout_s = move_timeout_s
-        self.moves = 0
-        self.missed = 0
-        self.trajectory: list[Cell] = []
-
-    def position(self) -> Cell:
-        cell = self.link.position_cell()
-        if not self.trajectory or self.trajectory[-1] != cell:
-            self.trajectory.append(cell)
-        return cell
-
-    def sense(self, position: Cell) -> np.ndarray:
-        return _window(self.world, position)
-
-    def move_timeout(self, target: Cell) -> float:
-        """Vehicle seconds allowed to reach ``target``: ``move_timeout_s`` per cell of the
-        move from the cell last read (at least one cell)."""
-        here = self.trajectory[-1] if self.trajectory else target
-        cells = abs(target[0] - here[0]) + abs(target[1] - here[1])
-        return self.move_timeout_s * max(1, cells)
-
-    def move_to(self, target: Cell) -> None:
-        res = self.link.goto_cell(target, timeout=self.move_timeout(target))
-        self.moves += 1
-        if not res.reached:
-            self.missed += 1
-            log.warning("sensor vehicle %d: move to %s %s (%s), at %s", self.link.sysid, target,
-                        res.outcome.value, res.detail, res.position)
-
-    def report(self) -> dict[str, Any]:
-        return {"moves": self.moves, "missed": self.missed,
-                "bad_packets": int(getattr(self.link, "bad_packets", 0))}
-
-
-def fly_vehicle(endpoint: str, mission: Mission, sensor_id: int, world: World,
-                start: Cell, *, signing_key: bytes | None = None) -> tuple[Any, VehicleBody]:
-    """Connect to the Sensor's vehicle (home = its start cell), take off, wrap it as a body;
-    ``signing_key`` (32 bytes) signs every MAVLink 2 message to a vehicle that needs it.
-
-    Returns the connected :class:`~sensor.vehicle_link.VehicleLink` (land it with
-    :func:`land_vehicle`) and the body; raises a TdeError if the vehicle cannot fly.
-    """
-    from sensor.vehicle_link import VehicleLink
-
-    v = mission.vehicles
-    geo = mission.vehicle_geo(start)
-    link = VehicleLink(endpoint, sysid=sensor_id, geo=geo, lockstep=v.lockstep,
-                       lockstep_step_s=v.lockstep_step_s, signing_key=signing_key)
-    link.connect()
-    try:
-        res = link.start_flight(v.altitude_m)
-        if res.reached and link.position_cell() != start:
-            res = link.goto_cell(start, timeout=10 * v.move_timeout_s)
-        if not res.reached:
-            raise BodyError(f"vehicle {sensor_id}: cannot fly to its start {start}: "
-                            f"{res.outcome.value} {res.detail}")
-    except BaseException:
-        link.close()
-        raise
-    return link, VehicleBody(link, world, move_timeout_s=v.move_timeout_s)
-
-
-def land_vehicle(link: Any) -> None:
-    """Land (best effort: a failure is logged) and close the link."""
-    try:
-        link.land()
-    except TdeError as e:
-        log.warning("vehicle %d: landing failed: %s", link.sysid, e)
-    finally:
-        link.close()
-
-
-def _window(world: World, position: Cell) -> np.ndarray:
-    return world.sensor_window(position)  # BodyError when the view does not fit
+# VehicleBody (a MAVLink copter), fly_vehicle, land_vehicle: sensor/vehicle_body.py
 
 
 # ------------------------------------------------------------------ the loop
@@ -274,14 +185,20 @@ def run_sensor(
             throttled.flush(2.0)
             throttled.scheduler.close()
         bus.flush(1.0)
+    _finish_report(report, node, shaper, mission.link_of(sensor_id), bus)
+    return report
+
+
+def _finish_report(report: SensorReport, node: SensorNode, shaper: TokenBucketLink | None,
+                   link_cfg: Any, bus: Bus) -> None:
+    """What the node rejected, its link's counters, its wire counts, its vehicle's report."""
     report.rejected_plans = node.rejected
     report.stale_plans = node.stale
     if shaper is not None:
-        report.link = {**asdict(shaper.counters()), "budget": asdict(mission.link_of(sensor_id))}
+        report.link = {**asdict(shaper.counters()), "budget": asdict(link_cfg)}
     report.wire = _wire_counts(bus, node.key)
-    if isinstance(body, VehicleBody):
-        report.vehicle = body.report()
-    return report
+    if isinstance(node.body, VehicleBody):
+        report.vehicle = node.body.report()
 
 
 def _shaped_uplink(mission: Mission, sensor_id: int, bus: Bus, clock: Clock

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from actor.runtime import _reached_at
+from actor.runtime import reached_at
 from common.transport.zenoh.endpoints import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -43,10 +43,10 @@ def _finish(p: subprocess.Popen, timeout: float = 120.0) -> tuple[int, str, str]
 
 
 def test_the_tls_hint_comes_only_with_a_tls_endpoint() -> None:
-    assert _reached_at([]) == ""
-    assert "tls" not in _reached_at(["tcp/0.0.0.0:7447"])
-    assert "tcp/0.0.0.0:7447" in _reached_at(["tcp/0.0.0.0:7447"])
-    assert "over tls/ says why" in _reached_at(["tls/0.0.0.0:7447"])
+    assert reached_at([]) == ""
+    assert "tls" not in reached_at(["tcp/0.0.0.0:7447"])
+    assert "tcp/0.0.0.0:7447" in reached_at(["tcp/0.0.0.0:7447"])
+    assert "over tls/ says why" in reached_at(["tls/0.0.0.0:7447"])
 
 
 @pytest.mark.system

@@ -19,7 +19,7 @@ from common.params import Params
 from common.transport.bus import InMemoryHub
 from common.world import SimulatedSensorBody, World
 from sensor.node import SensorLogic, SensorNode
-from sensor.runtime import VehicleBody
+from sensor.vehicle_body import VehicleBody
 from sim.episode import run_episode
 from tests.runtime.test_equivalence import run_in_process
 

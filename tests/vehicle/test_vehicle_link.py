@@ -305,7 +305,7 @@ def test_fly_vehicle_signs_for_a_signed_vehicle(tmp_path) -> None:
     from common.mavlink.endpoints import signing_key_from_text
     from common.mission import Mission
     from common.world import World
-    from sensor.runtime import fly_vehicle, land_vehicle
+    from sensor.vehicle_body import fly_vehicle, land_vehicle
 
     keyfile = tmp_path / "v.key"
     keyfile.write_text("drone one passphrase\n")
