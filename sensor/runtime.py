@@ -17,6 +17,8 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import numpy as np
+
 from common.codebook import Codebook, default_codebook
 from common.codec import PayloadFormat
 from common.grid import Cell
@@ -31,7 +33,13 @@ from common.mission import Mission
 from common.transport.bus import Bus, ForwardingBus
 from common.transport.clock import Clock, SystemClock
 from common.transport.id_claims import Claim, claim_id
-from common.transport.link_model import ThrottledBus, TokenBucketLink
+from common.transport.link_model import (
+    LinkBudget,
+    LinkChange,
+    LinkSchedule,
+    ThrottledBus,
+    TokenBucketLink,
+)
 from common.world import BodyError, SimulatedSensorBody
 from sensor.node import SensorLogic, SensorNode
 from sensor.runtime_log import PROGRESS_EVERY, gave_up, note_round
@@ -185,17 +193,20 @@ def run_sensor(
             throttled.flush(2.0)
             throttled.scheduler.close()
         bus.flush(1.0)
-    _finish_report(report, node, shaper, mission.link_of(sensor_id), bus)
+    _finish_report(report, node, shaper, mission.link_of(sensor_id), bus,
+                   throttled.schedule if throttled is not None else None)
     return report
 
 
 def _finish_report(report: SensorReport, node: SensorNode, shaper: TokenBucketLink | None,
-                   link_cfg: Any, bus: Bus) -> None:
+                   link_cfg: Any, bus: Bus, schedule: LinkSchedule | None = None) -> None:
     """What the node rejected, its link's counters, its wire counts, its vehicle's report."""
     report.rejected_plans = node.rejected
     report.stale_plans = node.stale
     if shaper is not None:
         report.link = {**asdict(shaper.counters()), "budget": asdict(link_cfg)}
+        if schedule is not None:  # what the link did while each drop/rate fault was on
+            report.link["faults"] = schedule.report()
     report.wire = _wire_counts(bus, node.key)
     if isinstance(node.body, VehicleBody):
         report.vehicle = node.body.report()
@@ -203,12 +214,21 @@ def _finish_report(report: SensorReport, node: SensorNode, shaper: TokenBucketLi
 
 def _shaped_uplink(mission: Mission, sensor_id: int, bus: Bus, clock: Clock
                    ) -> tuple[TokenBucketLink | None, ThrottledBus | None]:
-    """The token bucket of ``s/<id>`` and the bus through it, when its link is throttled."""
+    """The token bucket of ``s/<id>`` and the bus through it, when its link is throttled
+    or the mission has ``drop``/``rate`` faults for this Sensor (a :class:`LinkSchedule`,
+    losses drawn from a Generator seeded with the mission's seed and the Sensor id)."""
     link_cfg = mission.link_of(sensor_id)
-    if not link_cfg.throttled:
+    faults = mission.link_faults(sensor_id)
+    if not link_cfg.throttled and not faults:
         return None, None
-    shaper = TokenBucketLink(link_cfg.budget(), clock=clock.now)  # type: ignore[arg-type]
-    return shaper, ThrottledBus(bus, {sensor_key(sensor_id): shaper}, clock.now)
+    shaper = TokenBucketLink(link_cfg.budget() or LinkBudget(), clock=clock.now)
+    changes = [LinkChange(name=f"fault #{f.index}", first=f.round, last=f.until_round,
+                          loss=(f.percent or 0.0) / 100, budget=(link.budget() or LinkBudget())
+                          if f.kind == "rate" else None) for f, link in faults]
+    schedule = (LinkSchedule(shaper, changes, np.random.default_rng([mission.seed, sensor_id]))
+                if changes else None)
+    return shaper, ThrottledBus(bus, {sensor_key(sensor_id): shaper}, clock.now,
+                                schedule=schedule)
 
 
 #: Seconds without any Actor before a Sensor diagnoses its links (``diagnose``).
@@ -284,7 +304,7 @@ def _serve(mission: Mission, bus: Bus, node: SensorNode, metered: _MeteredBus,
         actor_seen, lost_since = True, None
         t = _plan_round(msg.payload)
         if throttled is not None and t is not None:
-            throttled.round = t
+            throttled.begin_round(t)
         started = time.perf_counter()
         metered.last_publish = None
         step = node.handle(msg.payload)

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 from common.grid import Cell, GridMap, window_fits
 from common.methods import METHOD_NAMES, SINGLE_SENSOR_METHODS, method
+from common.mission.faults import Fault, check_faults, faults_table, link_faults_of
 from common.mission.fields import FieldReader, MissionError, check_keys, table_of
 from common.mission.tables import (
     MAX_SENSORS,
@@ -32,6 +33,7 @@ from common.mission.tables import (
 )
 from common.params import ConfigError, Params
 from common.tomlfile import read_toml, toml_value
+from common.transport.link_model import LinkBudgetError
 
 if TYPE_CHECKING:
     from common.mavlink.geo import GeoFrame
@@ -41,6 +43,7 @@ __all__ = [
     "MAX_SENSORS",
     "METHODS",
     "SINGLE_SENSOR_METHODS",
+    "Fault",
     "LinkConfig",
     "Mission",
     "MissionError",
@@ -61,7 +64,8 @@ class Mission:
     (:class:`common.params.Params`, which ``tde sim --config`` reads too), ``[network]``
     (actor_listen, sensor_connect, lease_ms), ``[link]`` (rate_bps + burst_bits,
     bits_per_round, max_delay_s, fit_templates), ``[[sensor]]`` (id, start, link:
-    overrides [link] field by field) and ``[vehicles]``. Link budgets count payload bits:
+    overrides [link] field by field), ``[vehicles]`` and ``[[fault]]``
+    (:mod:`common.mission.faults`). Link budgets count payload bits:
     8 x the bytes a Sensor publishes, header included; Zenoh's framing is counted apart.
     """
 
@@ -83,6 +87,7 @@ class Mission:
     inbox_capacity: int = 256
     network: NetworkConfig = field(default_factory=NetworkConfig)
     vehicles: VehiclesConfig = field(default_factory=VehiclesConfig)
+    faults: tuple[Fault, ...] = ()
 
     def __post_init__(self) -> None:
         _check_mission(self)
@@ -104,6 +109,18 @@ class Mission:
     def link_of(self, sensor_id: int) -> LinkConfig:
         entry = self.sensor_entries.get(sensor_id)
         return entry.link if entry is not None and entry.link is not None else self.link
+
+    def link_faults(self, sensor_id: int) -> list[tuple[Fault, LinkConfig]]:
+        """Sensor ``sensor_id``'s ``drop`` and ``rate`` faults in round order, each with the
+        link in force from its round on (a ``rate`` fault's fields replace those of the link
+        as it was; a ``drop`` leaves it)."""
+        link = self.link_of(sensor_id)
+        out = []
+        for f in sorted(link_faults_of(self.faults, sensor_id), key=lambda f: f.round):
+            if f.kind == "rate":
+                link = replace(link, **f.link_fields)
+            out.append((f, link))
+        return out
 
     def run_params(self) -> Params:
         """The parameters the nodes run with (the method decides whether V is transmitted)."""
@@ -219,7 +236,7 @@ class Mission:
 _MISSION_KEYS = {"method", "direction", "seed", "sensors", "map", "map_size", "map_unknown",
                  "round_deadline_s",
                  "join_timeout_s", "actor_lost_s", "inbox_capacity"}
-_TOP_KEYS = {"mission", "params", "network", "link", "sensor", "vehicles"}
+_TOP_KEYS = {"mission", "params", "network", "link", "sensor", "vehicles", "fault"}
 
 
 def load_mission(path: str | Path) -> Mission:
@@ -264,6 +281,7 @@ def mission_from_mapping(
     kw["link"] = link_table(default_link, source, "[link]")
     kw["vehicles"] = vehicles_table(table_of(data, "vehicles", source), source)
     kw["sensor_entries"] = sensor_entries_of(data.get("sensor", []), source, default_link)
+    kw["faults"] = faults_table(data.get("fault", []), source)
     try:
         return Mission(**kw)
     except MissionError:
@@ -297,6 +315,14 @@ def _check_mission(m: Mission) -> None:
         if lc.fit_templates and fits is not None and fits < 8 * _smallest_payload(m):
             raise fail(f"Sensor {sid} link: fit_templates is set but no template's payload "
                        f"fits in {fits} bits")
+    check_faults(m.faults, m.sensor_ids, m.params.T, m.actor_lost_s)
+    for sid in {f.sensor for f in m.faults if f.kind == "rate" and f.sensor in m.sensor_ids}:
+        for f, link in m.link_faults(sid):
+            try:
+                link.budget()
+            except LinkBudgetError as e:
+                raise MissionError(f"{f.origin}: fault #{f.index} (rate): the link from round "
+                                   f"{f.round} on: {e}") from None
 
 
 def _smallest_payload(m: Mission) -> int:

@@ -3,7 +3,8 @@
 Pure and deterministic (:class:`TokenBucketLink`, the arithmetic in its docstring): time is
 whatever the injected ``clock`` (or the ``now`` argument) says, in seconds; sizes are
 payload bits (8 x the bytes the node logic publishes; Zenoh's framing is counted apart,
-:func:`common.transport.zenoh.bus.framing_bytes`). Nothing here sleeps except the real-time
+:func:`common.transport.zenoh.bus.framing_bytes`). :class:`LinkSchedule` changes a link by
+round (the drop and rate faults). Nothing here sleeps except the real-time
 :class:`ThreadScheduler` that the distributed runtime uses.
 """
 
@@ -12,7 +13,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import Enum
@@ -32,6 +33,7 @@ class DropReason(Enum):
     OVERSIZE = "oversize"  # larger than the bucket: can never conform
     QUEUE_DELAY = "queue_delay"  # would wait longer than max_delay_s
     ROUND_BUDGET = "round_budget"  # the round's bits_per_round is spent
+    LOSS = "loss"  # lost at random (a drop fault: LinkSchedule)
 
 
 @dataclass(frozen=True)
@@ -119,7 +121,28 @@ class TokenBucketLink:
         self._offered = [0, 0]  # bits, messages
         self._delivered = [0, 0]
         self._dropped = [0, 0]
+        self.loss = 0.0  # the fraction of payloads lost at random (set_loss)
+        self._rng = None
         self._lock = threading.Lock()  # the runtime may read the accounts from another thread
+
+    def set_budget(self, budget: LinkBudget, now: float | None = None) -> None:
+        """Use ``budget`` from ``now`` on (a rate change): the bucket keeps its level under
+        the old budget, cut to the new burst (full if it had no bucket or never sent)."""
+        with self._lock:
+            now = self.clock() if now is None else now
+            if self.budget.burst_bits is None or self._t_last == -math.inf:
+                self._t_last, self._tokens_last = -math.inf, float(budget.burst_bits or 0)
+            elif self._t_last <= now:  # else a departure is queued: its level stays
+                self._tokens_last, self._t_last = self.tokens(now), now
+            self._tokens_last = min(self._tokens_last, float(budget.burst_bits or math.inf))
+            self.budget = budget
+
+    def set_loss(self, fraction: float, rng) -> None:
+        """Lose ``fraction`` (0..1) of the payloads offered from now on, each with one draw
+        of ``rng`` (a ``numpy.random.Generator``: seeded, so the losses are reproducible)."""
+        if not 0.0 <= fraction <= 1.0:
+            raise ValueError(f"loss fraction must lie in [0, 1], got {fraction!r}")
+        self.loss, self._rng = fraction, rng
 
     def tokens(self, at: float) -> float:
         """Bucket level (bits) at time ``at`` >= the last departure, before new offers."""
@@ -145,6 +168,8 @@ class TokenBucketLink:
         self._settle(now)
         self._offered[0] += payload_bits
         self._offered[1] += 1
+        if self.loss > 0 and self._rng.random() < self.loss:
+            return self._drop(payload_bits, now, DropReason.LOSS)
         b = self.budget
         used = self._round_bits.get(round, 0) if round is not None else 0
         if b.bits_per_round is not None and used + payload_bits > b.bits_per_round:
@@ -225,6 +250,53 @@ class TokenBucketLink:
             self._history.popleft()
 
 
+# ------------------------------------------------------------------ a schedule
+@dataclass(frozen=True)
+class LinkChange:
+    """From round ``first`` (to ``last``, inclusive; None: the end) lose ``loss`` (0..1) of
+    the payloads at random; ``budget``: the link's budget from ``first`` on, for good."""
+
+    name: str
+    first: int
+    last: int | None = None
+    loss: float = 0.0
+    budget: LinkBudget | None = None
+
+    def on(self, t: int | None) -> bool:
+        return t is not None and t >= self.first and (self.last is None or t <= self.last)
+
+
+class LinkSchedule:
+    """Changes of one link by round (:meth:`enter`, as each round's plan is handled), and
+    what the link did with the payloads offered while each change was on (:meth:`note`)."""
+
+    def __init__(self, link: TokenBucketLink, changes: list[LinkChange], rng) -> None:
+        self.link, self.changes, self.rng = link, list(changes), rng
+        self.round: int | None = None
+        self._budgets = sorted((c for c in changes if c.budget is not None), key=lambda c: c.first)
+        self.counts = [{"offered": 0, "dropped": 0, "dropped_by": Counter()} for _ in changes]
+
+    def enter(self, t: int) -> None:
+        """Round ``t`` begins: new budgets whose round has come, the loss of the drops on."""
+        self.round = t
+        while self._budgets and self._budgets[0].first <= t:
+            self.link.set_budget(self._budgets.pop(0).budget)  # type: ignore[arg-type]
+        kept = math.prod(1.0 - c.loss for c in self.changes if c.on(t))
+        self.link.set_loss(1.0 - kept, self.rng)
+
+    def note(self, decision: LinkDecision) -> None:
+        for n in (n for c, n in zip(self.changes, self.counts, strict=True) if c.on(self.round)):
+            n["offered"] += 1
+            if decision.reason is not None:
+                n["dropped"] += 1
+                n["dropped_by"][decision.reason.value] += 1
+
+    def report(self) -> list[dict]:
+        return [{"name": c.name, "first": c.first, "last": c.last, **n,
+                 "dropped_by": dict(n["dropped_by"])}
+                for c, n in zip(self.changes, self.counts, strict=True)]
+
+
 # ------------------------------------------------------------------ the bus
 def link_for(links: Mapping[str, TokenBucketLink], key: str) -> TokenBucketLink | None:
     """The link of ``key``: an exact entry first, else the first key expression matching it."""
@@ -241,8 +313,8 @@ class ThrottledBus(ForwardingBus):
     an exact key first. Other keys pass at once. Delayed payloads are published
     on ``inner`` by ``scheduler`` at their delivery time (default: a
     :class:`ThreadScheduler` on ``clock``, so ``clock`` must be real time; pass
-    a :class:`VirtualScheduler` with a virtual clock). Set :attr:`round` to the
-    current round when a link has a per-round budget.
+    a :class:`VirtualScheduler` with a virtual clock). :meth:`begin_round` each round
+    (needed by a per-round budget) also applies ``schedule``, one link's :class:`LinkSchedule`.
     """
 
     def __init__(
@@ -252,10 +324,10 @@ class ThrottledBus(ForwardingBus):
         clock: Clock,
         *,
         scheduler: VirtualScheduler | ThreadScheduler | None = None,
+        schedule: LinkSchedule | None = None,
     ) -> None:
         super().__init__(inner)
-        self.links = dict(links)
-        self.clock = clock
+        self.links, self.clock, self.schedule = dict(links), clock, schedule
         self.scheduler = scheduler if scheduler is not None else ThreadScheduler(clock)
         self.round: int | None = None
         self.decisions: deque[tuple[str, LinkDecision]] = deque(maxlen=4096)  # the latest
@@ -263,6 +335,12 @@ class ThrottledBus(ForwardingBus):
 
     def link_for(self, key: str) -> TokenBucketLink | None:
         return link_for(self.links, key)
+
+    def begin_round(self, t: int) -> None:
+        """The node handles round ``t``'s plan: its budget and the schedule's changes."""
+        self.round = t
+        if self.schedule is not None:
+            self.schedule.enter(t)
 
     def publish(self, key: str, payload: bytes) -> None:
         if self._closed:
@@ -274,6 +352,8 @@ class ThrottledBus(ForwardingBus):
         now = self.clock()
         decision = link.offer(8 * len(payload), now=now, round=self.round)
         self.decisions.append((key, decision))
+        if self.schedule is not None and link is self.schedule.link:
+            self.schedule.note(decision)
         if decision.dropped or decision.deliver_at is None:
             return
         if decision.deliver_at <= now:
