@@ -102,6 +102,7 @@ def _run_on_bus(args: argparse.Namespace, mission: Any, stop: Any, plog: Any,
             payload_log=plog,
             recovered=recovered,
             endpoints=[*endpoints, *dialled(config)],
+            view=not getattr(args, "no_view", False),
         )
     finally:
         bus.close()
@@ -199,6 +200,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="skip the in-process Uninformed run (uninformed_cost is null)",
     )
     a.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    a.add_argument("--no-view", action="store_true",
+                   help="publish no round views on key v (what tde view shows)")
     a.add_argument(
         "--record",
         type=Path,

@@ -21,6 +21,7 @@ from actor.payload_log import LoggedRound, PayloadLog
 from actor.replay import replay_rounds, resume_open_round
 from actor.rounds import ActorNode, Exchange, Framing, run_rounds
 from actor.runtime_report import ActorRun, RoundTiming, UplinkCounts, runtime_extras
+from actor.view_publisher import ViewPublisher
 from common.messages import (
     ACTOR_PRESENCE_KEY,
     SENSOR_KEY_PREFIX,
@@ -49,7 +50,8 @@ class ActorRuntime(Exchange):
                  framing: Framing | None = None, poll_s: float = 0.02,
                  payload_log: PayloadLog | None = None,
                  recovered: list[LoggedRound] | None = None,
-                 clock: Clock | None = None, endpoints: Sequence[str] = ()) -> None:
+                 clock: Clock | None = None, endpoints: Sequence[str] = (),
+                 view: bool = True) -> None:
         self.mission = mission
         self.endpoints = list(endpoints)  # where the Sensors reach this Actor (for the log)
         self.bus = bus
@@ -82,6 +84,7 @@ class ActorRuntime(Exchange):
         self.round_timing: RoundTiming | None = None
         self.comm_start: float | None = None
         self.comm_end: float | None = None
+        self.view = ViewPublisher.for_runtime(self, view)  # key v, for tde view (--no-view)
 
     # -- membership ---------------------------------------------------------
     def alive_ids(self) -> set[int]:
@@ -253,6 +256,7 @@ class ActorRuntime(Exchange):
     def exchange(self, node: ActorNode, plan: PlanMessage, active: list[int]) -> None:
         """Log the round's start, publish the plan, wait for the round's payloads."""
         t = plan.t
+        self.view.planned(t, plan.path)
         if not active:
             if self.payload_log is not None and not self._resuming(t):
                 self.payload_log.begin_round(t, [], sync=False)
@@ -280,6 +284,7 @@ class ActorRuntime(Exchange):
             self.timing.append(self.round_timing)
         if self.payload_log is not None:
             self.payload_log.end_round(t, self.logic.position, self.logged_counts())
+        self.view.closed(t, active)
         self._report(t, active)
 
     def run(self) -> tuple[int, float]:
@@ -345,7 +350,8 @@ def run_actor(mission: Mission, bus: Bus, *, stop: threading.Event | None = None
               framing: Framing | None = None, record: bool = True,
               baseline: bool = True, payload_log: PayloadLog | None = None,
               recovered: list[LoggedRound] | None = None,
-              clock: Clock | None = None, endpoints: Sequence[str] = ()) -> ActorRun:
+              clock: Clock | None = None, endpoints: Sequence[str] = (),
+              view: bool = True) -> ActorRun:
     """Run the whole mission as the Actor on ``bus`` (the caller owns and closes it).
 
     Round ``t``, after waiting up to ``join_timeout_s`` for every Sensor's presence token:
@@ -364,13 +370,15 @@ def run_actor(mission: Mission, bus: Bus, *, stop: threading.Event | None = None
     rounds of an existing log) are replayed first (actor/replay.py). ``clock`` times
     every wait (default: the system's; :class:`~common.transport.clock.VirtualClock` in
     tests). ``endpoints`` (where the Sensors reach this Actor) only go into the log lines.
+    ``view``: publish each round's view on ``v`` for ``tde view`` (actor/view_publisher.py).
     """
     rt = ActorRuntime(mission, bus, stop=stop, progress=progress, framing=framing,
                       payload_log=payload_log, recovered=recovered, clock=clock,
-                      endpoints=endpoints)
+                      endpoints=endpoints, view=view)
     bus.declare_token(ACTOR_PRESENCE_KEY)
     steps, span = rt.run()
     res = rt.node.result(rt.method.name, steps, record=record)
+    rt.view.ended(res, rt.stop.is_set())
     p = mission.params
     base_cost = uninformed_cost(rt.grid, p) if baseline else None
     summary = {
