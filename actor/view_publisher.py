@@ -144,12 +144,17 @@ class ViewPublisher(NoView):
         return out
 
     def _events(self, timing: Any) -> list[ViewEvent]:
-        """The round's membership events (as the runtime recorded them), the Sensors dropped
-        or late in it, and the verdicts that grew."""
+        """The round's membership events (as the runtime recorded them; in the first view
+        also each Sensor ``started`` or ``missing`` at the start), the Sensors dropped or
+        late in it, and the verdicts that grew."""
         rt = self.rt
+        out = []
+        if not self.published:  # the first view: who was there when the rounds began
+            out += [ViewEvent("missing" if s in rt.missing_at_start else "started", s)
+                    for s in rt.ids]
         new = rt.membership[self.membership_seen:]
         self.membership_seen = len(rt.membership)
-        out = [ViewEvent(str(e["event"]), int(e["sensor"])) for e in new]
+        out += [ViewEvent(str(e["event"]), int(e["sensor"])) for e in new]
         if timing is not None:
             out += [ViewEvent("dropped", s) for s in sorted(timing.dropped)]
             if timing.deadline_hit:

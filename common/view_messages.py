@@ -93,9 +93,10 @@ class LinkView:
 
 @dataclass(frozen=True)
 class ViewEvent:
-    """Something that happened in the round: ``joined``, ``left``, ``duplicate_sensor``,
-    ``dropped``, ``late`` (of one Sensor), or a verdict (``stale``, ``duplicate``,
-    ``malformed``, ``forged``, ``unknown_sender``, ...) ``count`` times (``sensor`` None)."""
+    """Something that happened in the round: ``started``, ``missing`` (at the start),
+    ``joined``, ``left``, ``duplicate_sensor``, ``dropped``, ``late`` (of one Sensor), or
+    a verdict (``stale``, ``duplicate``, ``malformed``, ``forged``, ``unknown_sender``,
+    ...) ``count`` times (``sensor`` None)."""
 
     event: str
     sensor: int | None = None

@@ -2,7 +2,7 @@
 
 Each subcommand lives with the role it starts and exposes ``register(subparsers)``:
 ``tde sim`` / ``tde experiment`` (:mod:`sim.cli`), ``tde replay`` (:mod:`sim.replay_cli`),
-``tde vehicle`` (:mod:`sim.vehicle.cli`),
+``tde vehicle`` (:mod:`sim.vehicle.cli`), ``tde view`` (:mod:`sim.viewer.cli`),
 ``tde bench`` (:mod:`bench.cli`), ``tde demo`` (:mod:`sim.demo`) and the runtime's
 ``tde actor`` / ``tde sensor`` / ``tde launch`` (:mod:`sim.runtime_cli`: :mod:`actor.cli`,
 :mod:`sensor.cli`, :mod:`sim.launch`). This file only wires them; the registering modules
@@ -23,13 +23,14 @@ def build_parser() -> argparse.ArgumentParser:
     from sim import cli as sim_cli
     from sim import demo, replay_cli, runtime_cli
     from sim.vehicle import cli as vehicle_cli
+    from sim.viewer import cli as viewer_cli
 
     parser = argparse.ArgumentParser(
         prog="tde",
         description="Task-driven exploration with map compression and sharing.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for module in (sim_cli, replay_cli, vehicle_cli, bench_cli, demo, runtime_cli):
+    for module in (sim_cli, replay_cli, vehicle_cli, bench_cli, demo, runtime_cli, viewer_cli):
         module.register(sub)
     return parser
 

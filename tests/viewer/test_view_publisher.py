@@ -13,7 +13,7 @@ from actor.runtime import run_actor
 from common.messages import PLAN_KEY, PlanMessage
 from common.mission import Mission
 from common.transport.bus import Bus, ForwardingBus, InMemoryHub
-from common.view_messages import VIEW_KEY, EndView, RoundView, decode_view
+from common.view_messages import VIEW_KEY, EndView, RoundView, ViewEvent, decode_view
 from common.world import World
 from sensor.runtime import SimulatedBody, run_sensor, sensor_logic
 
@@ -135,6 +135,7 @@ def test_membership_and_verdict_events_are_those_of_the_summary() -> None:
     rt = out.summary["runtime"]
     events = [(v.t, e) for v in views[:-1] for e in v.events]
     membership = [(e["event"], e["sensor"]) for e in rt["membership"]]
+    assert views[0].events[:2] == (ViewEvent("started", 1), ViewEvent("started", 2))
     assert ("left", 2) in membership
     assert [(e.event, e.sensor) for _, e in events
             if e.event in ("joined", "left", "duplicate_sensor")] == membership
