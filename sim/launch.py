@@ -1,11 +1,13 @@
 """``tde launch``: the whole mission on this machine, every node its own OS process over Zenoh.
 
 (With ``--vehicles``) one MAVLink vehicle per Sensor, then the Actor on a free loopback
-port, then the Sensors; the launcher shows the rounds, merges the Sensors' own reports into
-the Actor's summary and prints it. Bounded in time: past ``--timeout``, or on Ctrl-C /
-SIGTERM, the Actor is asked to stop first, then every child still running gets SIGTERM
-and, after a grace period, SIGKILL; none outlives the launcher. ``docs/runtime.md``,
-"Commands".
+port, then the Sensors (:mod:`sim.launch_procs`); the launcher shows the rounds, injects
+the mission's faults (``[[fault]]``, ``--fault``: :mod:`sim.launch_faults`), merges the
+Sensors' own reports and what each fault did into the Actor's summary and prints it.
+``--netns`` puts every process in its own network namespace (:mod:`sim.launch_netns`).
+Bounded in time: past ``--timeout``, or on Ctrl-C / SIGTERM, the Actor is asked to stop
+first, then every child still running gets SIGTERM and, after a grace period, SIGKILL;
+none outlives the launcher. ``docs/runtime.md``, "Commands"; ``docs/faults.md``.
 """
 
 from __future__ import annotations
@@ -13,221 +15,22 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import os
-import queue
 import shutil
 import signal
-import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import replace
 from pathlib import Path
 from typing import IO, Any
 
 from common.cli.argtypes import make_out_dir, rounds
-from common.errors import TdeError, UserError
-from sim.parent_death import die_with_parent
+from common.errors import UserError
+from sim.launch_procs import GRACE_S, ROOT, Child, Launch, LaunchError, tail
 
-ROOT = Path(__file__).resolve().parents[1]
-GRACE_S = 10.0
-THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-class LaunchError(TdeError):
-    """A child could not be started, or the mission did not finish in time."""
-
-
-@dataclass
-class Child:
-    """One started process, its role and where its log goes."""
-
-    role: str
-    process: subprocess.Popen
-    log_path: Path
-
-    @property
-    def running(self) -> bool:
-        return self.process.poll() is None
-
-
-@dataclass
-class Launch:
-    """A mission's processes. ``connect_for(sensor_id, actor_port)`` picks a Sensor's endpoint."""
-
-    mission_args: list[str]
-    workdir: Path
-    sensor_ids: list[int]
-    vehicles: bool = False
-    vehicle_args: Callable[[int], list[str]] | None = None
-    connect_for: Callable[[int, int], str] | None = None
-    actor_args: list[str] = field(default_factory=list)
-    children: list[Child] = field(default_factory=list)
-    vehicle_procs: list[Any] = field(default_factory=list)
-    lines: queue.Queue = field(default_factory=queue.Queue)
-    actor_port: int = 0
-
-    # -- starting --------------------------------------------------------------
-    def _spawn(self, role: str, argv: list[str], *, stdout_lines: bool = False) -> Child:
-        log_path = self.workdir / "logs" / f"{role}.log"
-        log_path.parent.mkdir(parents=True, exist_ok=True)
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
-        env.setdefault("PYTHONUNBUFFERED", "1")
-        for var in THREAD_VARS:  # several nodes share few cores: no BLAS thread pools
-            env.setdefault(var, "1")
-        with open(log_path, "ab") as logf:
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "sim.runtime_cli", *argv],
-                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE if stdout_lines else logf,
-                stderr=logf, env=env, start_new_session=True,
-                preexec_fn=die_with_parent(),  # SIGTERM when the launcher dies, even SIGKILLed
-            )
-        child = Child(role, proc, log_path)
-        self.children.append(child)
-        if stdout_lines:
-            threading.Thread(target=self._read_lines, args=(child,), daemon=True,
-                             name=f"{role}-stdout").start()
-        return child
-
-    def _read_lines(self, child: Child) -> None:
-        assert child.process.stdout is not None
-        for raw in child.process.stdout:
-            self.lines.put((child.role, raw.decode("utf-8", "replace").rstrip("\n")))
-        self.lines.put((child.role, None))
-
-    def start_vehicles(self, starts: dict[int, tuple[int, int]], shape: tuple[int, int],
-                       cfg: Any) -> dict[int, str]:
-        """One vehicle per Sensor; returns each Sensor's pymavlink endpoint.
-
-        The vehicles' READY lines are read here, so for each vehicle one INFO line on
-        stderr says where a ground station attaches and where the vehicle logs (``tde
-        launch`` configures no logging, so the line is written in the log format)."""
-        from sim.vehicle.process import start_vehicle
-
-        out = {}
-        for sid in self.sensor_ids:
-            r, c = starts[sid]
-            extra = ["--map-shape", f"{shape[0]},{shape[1]}", "--home-cell", f"{r},{c}",
-                     "--cell-size", str(cfg.cell_size_m), "--exit-with-parent"]
-            extra += ["--lockstep"] if cfg.lockstep else ["--speedup", str(cfg.speedup)]
-            log_path = self.workdir / "logs" / f"vehicle{sid}.log"
-            log_path.parent.mkdir(parents=True, exist_ok=True)
-            with open(log_path, "ab") as logf:
-                vp = start_vehicle(sysid=sid, extra_args=extra, stderr=logf,
-                                   with_parent=True)
-            self.vehicle_procs.append(vp)
-            out[sid] = vp.endpoint
-            print(f"launch INFO vehicle for Sensor {sid}: attach a ground station with "
-                  f"{vp.endpoint} (vehicle log {log_path})", file=sys.stderr, flush=True)
-        return out
-
-    def start_actor(self, attempts: int = 4, ready_timeout: float = 60.0) -> int:
-        """Start the Actor on a free loopback port (retried if taken); returns the port."""
-        from common.transport.zenoh.endpoints import free_tcp_port
-
-        for _ in range(attempts):
-            port = free_tcp_port()
-            child = self._spawn("actor", ["actor", *self.mission_args, "--listen",
-                                          f"tcp/127.0.0.1:{port}", "--ready-lines",
-                                          "--exit-with-parent", *self.actor_args],
-                                stdout_lines=True)
-            if self._wait_ready(child, ready_timeout):
-                self.actor_port = port
-                return port
-            child.process.wait(timeout=GRACE_S)
-            self.children.remove(child)
-            if "already in use" not in tail(child.log_path):
-                raise LaunchError(f"the Actor exited with status {child.process.returncode} "
-                                  f"before it was ready:\n{tail(child.log_path)}")
-        raise LaunchError(f"no free port for the Actor after {attempts} attempts")
-
-    def _wait_ready(self, child: Child, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                role, line = self.lines.get(timeout=0.2)
-            except queue.Empty:
-                if not child.running:
-                    return False
-                continue
-            if role == child.role and line is None:
-                return False
-            if role == child.role and line and line.startswith("READY"):
-                return True
-        raise LaunchError(f"the Actor was not ready within {timeout:g} s")
-
-    def start_sensors(self, vehicle_endpoints: dict[int, str] | None = None) -> None:
-        for sid in self.sensor_ids:
-            endpoint = (self.connect_for(sid, self.actor_port) if self.connect_for
-                        else f"tcp/127.0.0.1:{self.actor_port}")
-            argv = ["sensor", "--id", str(sid), *self.mission_args, "--connect", endpoint,
-                    "--exit-with-parent", "--stats",
-                    str(self.workdir / "sensors" / f"sensor{sid}.json")]
-            if vehicle_endpoints:
-                argv += ["--vehicle", vehicle_endpoints[sid]]
-            self._spawn(f"sensor{sid}", argv)
-
-    # -- running ---------------------------------------------------------------
-    def actor(self) -> Child:
-        return next(c for c in self.children if c.role == "actor")
-
-    def wait(self, deadline: float, on_line: Callable[[str], None]) -> int:
-        """Follow the Actor until it exits (or ``deadline``); then let the Sensors finish."""
-        actor = self.actor()
-        while actor.running:
-            if time.monotonic() > deadline:
-                raise LaunchError("the mission did not finish within --timeout")
-            try:
-                role, line = self.lines.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            if role == "actor" and line:
-                on_line(line)
-        for child in self.children:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                child.process.wait(timeout=max(0.1, min(GRACE_S, deadline - time.monotonic())))
-        return int(actor.process.returncode)
-
-    def stop(self) -> None:
-        """Actor first (it ends the mission for the Sensors), then SIGTERM, then SIGKILL."""
-        actor = next((c for c in self.children if c.role == "actor"), None)
-        if actor is not None and actor.running:
-            _signal(actor, signal.SIGTERM)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                actor.process.wait(timeout=GRACE_S)
-        for child in self.children:
-            if child.running:
-                _signal(child, signal.SIGTERM)
-        end = time.monotonic() + GRACE_S / 2
-        for child in self.children:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                child.process.wait(timeout=max(0.1, end - time.monotonic()))
-            if child.running:
-                _signal(child, signal.SIGKILL)
-                child.process.wait(timeout=GRACE_S)
-            if child.process.stdout is not None:
-                child.process.stdout.close()
-        for vp in self.vehicle_procs:
-            vp.stop()
-
-    def statuses(self) -> dict[str, int | None]:
-        return {c.role: c.process.returncode for c in self.children}
-
-
-def _signal(child: Child, sig: int) -> None:
-    with contextlib.suppress(ProcessLookupError):
-        child.process.send_signal(sig)
-
-
-def tail(path: Path, n: int = 15) -> str:
-    """The last ``n`` lines of a log file ('' if missing)."""
-    try:
-        return "\n".join(path.read_text(errors="replace").splitlines()[-n:])
-    except OSError:
-        return ""
+__all__ = ["GRACE_S", "ROOT", "Child", "Launch", "LaunchError", "add_arguments", "register",
+           "run", "run_launch", "tail"]
 
 
 # ------------------------------------------------------------------ merging
@@ -281,32 +84,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the Actor's payload log (tde actor --log): replayed if FILE exists")
     p.add_argument("--record", type=Path, metavar="FILE.mcap",
                    help="the episode as MCAP (tde actor --record; docs/recording.md)")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND:KEY=VALUE,...",
+                   help="inject a fault, e.g. kill:sensor=2,round=5,restart_after_s=3 "
+                   "(repeatable; the fields of [[fault]], docs/faults.md)")
+    p.add_argument("--netns", action="store_true",
+                   help="every process in its own network namespace, links shaped by tc "
+                   "(root; docs/faults.md)")
 
 
 def run(args: argparse.Namespace) -> int:
     from actor.cli import summary_line
-    from common.cli.runtime_args import load_cli_mission, mission_argv
+    from common.cli.runtime_args import load_cli_mission
 
     mission = load_cli_mission(args)  # fail on bad input before starting anything
-    if args.vehicles or mission.vehicles.enabled:
+    mission = _with_cli_faults(mission, args.fault)
+    vehicles = args.vehicles or mission.vehicles.enabled
+    if vehicles:
         mission.check_vehicles()
     if not args.timeout > 0:  # also refuses nan
         raise UserError("--timeout must be > 0 seconds")
+    if args.netns:
+        from sim.launch_netns import check_netns
+
+        check_netns(mission, list(mission.faults), vehicles)
     workdir = args.out or Path(tempfile.mkdtemp(prefix="tde-launch-"))
     make_out_dir(workdir)
-    actor_args = ["--out", str(workdir)]
-    if args.out:
-        actor_args += ["--figures"]
-        if args.snapshot:
-            actor_args += ["--snapshot", ",".join(map(str, args.snapshot))]
-    for flag in ("log", "record"):  # the Actor's files, wherever the children run
-        if getattr(args, flag) is not None:
-            actor_args += [f"--{flag}", str(getattr(args, flag).resolve())]
-    launch = Launch(mission_args=mission_argv(args), workdir=workdir,
-                    sensor_ids=mission.sensor_ids, actor_args=actor_args)
     try:
-        summary = run_launch(launch, mission, vehicles=args.vehicles or mission.vehicles.enabled,
-                             timeout=args.timeout, show=_progress(mission, quiet=False))
+        launch, log_path = _launch_of(args, mission, workdir)
+        summary = _run_mission(args, launch, mission, vehicles, log_path)
         if sys.stderr.isatty():
             sys.stderr.write("\n")
         failed = report_failed_sensors(summary, workdir)
@@ -317,19 +122,99 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         print(summary_line(summary))
+        if summary.get("faults"):
+            from sim.launch_fault_report import faults_block
+
+            print(faults_block(summary["faults"]))
         if args.out:
             print(f"summary.json, figures and logs in {args.out}/")
     if summary["exit_status"].get("actor") != 0:
         return 3
-    return 2 if 2 in failed.values() else 0
+    return 2 if failed else 0
+
+
+def _with_cli_faults(mission: Any, specs: list[str]) -> Any:
+    """The mission's fault table with the ``--fault`` entries after its own."""
+    if not specs:
+        return mission
+    from common.mission import MissionError
+    from common.mission.faults import cli_faults
+
+    try:
+        return replace(mission, faults=(*mission.faults, *cli_faults(specs)))
+    except MissionError:
+        raise
+    except Exception as e:  # ConfigError of a field checked with the mission
+        raise MissionError(f"--fault: {e}") from None
+
+
+def _launch_of(args: argparse.Namespace, mission: Any, workdir: Path
+               ) -> tuple[Launch, Path | None]:
+    """The processes' commands: with faults, every child reads the mission written to
+    ``workdir/mission.toml`` (the file's and --fault's entries) and the Actor keeps a
+    payload log (``--log``, or ``workdir/actor.plog``, started afresh); its path."""
+    from common.cli.runtime_args import mission_argv
+
+    actor_args = ["--out", str(workdir)]
+    if args.out:
+        actor_args += ["--figures"]
+        if args.snapshot:
+            actor_args += ["--snapshot", ",".join(map(str, args.snapshot))]
+    log_path = args.log.resolve() if args.log is not None else None
+    mission_flags = argparse.Namespace(**vars(args))
+    if mission.faults:
+        from sim.launch_faults import child_faults, children_mission
+
+        mission_flags.config = children_mission(args.config, child_faults(
+            mission.faults, args.netns), workdir / "mission.toml").resolve()
+        if log_path is None:
+            log_path = (workdir / "actor.plog").resolve()
+            log_path.unlink(missing_ok=True)  # a log of an earlier run would be replayed
+    if log_path is not None:
+        actor_args += ["--log", str(log_path)]
+    if args.record is not None:  # the Actor's files, wherever the children run
+        actor_args += ["--record", str(args.record.resolve())]
+    return Launch(mission_args=mission_argv(mission_flags), workdir=workdir,
+                  sensor_ids=mission.sensor_ids, actor_args=actor_args), log_path
+
+
+def _run_mission(args: argparse.Namespace, launch: Launch, mission: Any, vehicles: bool,
+                 log_path: Path | None) -> dict[str, Any]:
+    """Run the launch (inside its namespaces with ``--netns``), faults injected; the summary."""
+    from sim.launch_faults import FaultInjector, LocalFaultNet
+
+    show = _progress(mission, quiet=False)
+    with contextlib.ExitStack() as stack:
+        if args.netns:
+            from sim.launch_netns import netns_launch
+
+            net = stack.enter_context(netns_launch(launch, mission))
+        else:
+            net = LocalFaultNet({f.sensor for f in mission.faults if f.kind == "partition"})
+            launch.connect_for = net.connect_for
+        stack.callback(net.close)
+        injector = FaultInjector(launch, mission.faults, net) if mission.faults else None
+        summary = run_launch(launch, mission, vehicles=vehicles, timeout=args.timeout,
+                             show=show, injector=injector)
+    if injector is not None:
+        from sim.launch_fault_report import fault_entries
+
+        names = {i: f"fault #{i + 1}" for i in range(len(mission.faults))} \
+            if not args.netns else {}
+        summary["faults"] = fault_entries(injector.records, summary, launch.workdir,
+                                          log_path, model_names=names)
+        (launch.workdir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
 
 
 def report_failed_sensors(summary: dict[str, Any], workdir: Path) -> dict[int, int]:
     """Say on stderr which Sensors exited with an error, with the end of their logs (read
-    before a temporary work folder goes); their exit statuses by id. The Actor runs on
-    without them, so the mission itself may end normally."""
+    before a temporary work folder goes); their exit statuses by id. A Sensor a fault
+    killed on purpose (``sensors.<id>.killed_by_fault``) is expected, not a failure. The
+    Actor runs on without them, so the mission itself may end normally."""
     failed = {int(sid): entry["exit_status"] for sid, entry in summary.get("sensors", {}).items()
-              if entry.get("exit_status") not in (0, None)}
+              if entry.get("exit_status") not in (0, None)
+              and not entry.get("killed_by_fault")}
     for sid, status in sorted(failed.items()):
         sys.stderr.write(f"tde launch: Sensor {sid} exited with status {status}; the end of "
                          f"its log:\n{tail(workdir / 'logs' / f'sensor{sid}.log', 5)}\n")
@@ -337,10 +222,18 @@ def report_failed_sensors(summary: dict[str, Any], workdir: Path) -> dict[int, i
 
 
 def run_launch(launch: Launch, mission: Any, *, vehicles: bool, timeout: float,
-               show: Callable[[str], None]) -> dict[str, Any]:
-    """Start everything, follow the Actor, always clean up; the merged summary."""
+               show: Callable[[str], None], injector: Any = None) -> dict[str, Any]:
+    """Start everything, follow the Actor (``injector``: a
+    :class:`sim.launch_faults.FaultInjector` fed its lines), always clean up; the merged
+    summary."""
     deadline = time.monotonic() + timeout
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+
+    def on_line(line: str) -> None:
+        show(line)
+        if injector is not None:
+            injector.on_line(line)
+
     try:
         endpoints = None
         if vehicles and launch.sensor_ids:
@@ -348,7 +241,9 @@ def run_launch(launch: Launch, mission: Any, *, vehicles: bool, timeout: float,
                                               mission.vehicles)
         launch.start_actor()
         launch.start_sensors(endpoints)
-        launch.wait(deadline, show)
+        launch.wait(deadline, on_line, injector.tick if injector is not None else None)
+        if injector is not None:
+            injector.finish()
     except BaseException as e:
         launch.stop()
         if isinstance(e, LaunchError):
@@ -365,6 +260,9 @@ def run_launch(launch: Launch, mission: Any, *, vehicles: bool, timeout: float,
         raise LaunchError(f"the Actor wrote no summary (status {launch.statuses()}):\n"
                           f"{tail(launch.workdir / 'logs' / 'actor.log')}") from None
     summary = merge_sensor_reports(summary, launch.workdir, launch.sensor_ids, launch.statuses())
+    if injector is not None:
+        for sid, entry in summary["sensors"].items():
+            entry["killed_by_fault"] = injector.killed_on_purpose(int(sid))
     path.write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 

@@ -1,8 +1,9 @@
 """A tiny userspace TCP forwarder that counts the bytes each way and can add a fixed delay.
 
 Pure socket code (no zenoh): put :class:`TcpRelay` between two Zenoh peers to measure what
-really crosses the link (payload plus Zenoh framing, inside TCP), or to inject a fixed
-one-way latency (the kernels we run on lack tc netem).
+really crosses the link (payload plus Zenoh framing, inside TCP), to inject a fixed
+one-way latency (the kernels we run on lack tc netem), or to cut the link for a while
+(:meth:`TcpRelay.partition`: a black hole, as an iptables DROP, then :meth:`TcpRelay.heal`).
 """
 
 from __future__ import annotations
@@ -12,11 +13,19 @@ import queue
 import socket
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 _CHUNK = 65536
 _RATED_RCVBUF = 16384
 _STOP = object()
+
+
+@dataclass
+class _Conn:
+    """One forwarded connection; once ``holed`` (a partition) it forwards nothing, ever."""
+
+    holed: bool = False
+    socks: list[socket.socket] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -44,6 +53,12 @@ class TcpRelay:
     delay holds each chunk ``delay_s`` seconds after it was read before it is written on;
     it does not limit throughput. ``rate_bytes_per_s`` (optional) reads each direction no
     faster than that, so the sender feels back-pressure (its socket and Zenoh queues fill).
+
+    :meth:`partition` makes the relay a black hole: every byte of the open connections is
+    read and thrown away (no FIN is passed on either), and connections made meanwhile are
+    accepted but never forwarded, so both peers see silence, as behind an iptables DROP,
+    and their Zenoh leases run out. :meth:`heal` forwards new connections again and closes
+    the cut ones (their streams have holes; a peer still waiting on one retries at once).
     """
 
     def __init__(
@@ -71,6 +86,8 @@ class TcpRelay:
         self._threads: list[threading.Thread] = []
         self._server: socket.socket | None = None
         self._stopped = threading.Event()
+        self._conns: list[_Conn] = []
+        self._cut = False
         self.port = 0
 
     # ------------------------------------------------------------ lifecycle
@@ -111,6 +128,29 @@ class TcpRelay:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+    def partition(self) -> None:
+        """Black-hole every open connection and every new one until :meth:`heal`."""
+        with self._lock:
+            self._cut = True
+            for c in self._conns:
+                c.holed = True
+
+    def heal(self) -> None:
+        """Forward new connections again; close those cut by :meth:`partition`."""
+        with self._lock:
+            self._cut = False
+            holed = [c for c in self._conns if c.holed]
+            self._conns = [c for c in self._conns if not c.holed]
+        for c in holed:
+            for sock in c.socks:
+                with contextlib.suppress(OSError):
+                    sock.shutdown(socket.SHUT_RDWR)
+
+    @property
+    def partitioned(self) -> bool:
+        with self._lock:
+            return self._cut
 
     # ------------------------------------------------------------- counters
     @property
@@ -164,6 +204,13 @@ class TcpRelay:
 
     def _connect(self, client: socket.socket) -> None:
         self._track(client)
+        conn = _Conn(socks=[client])
+        with self._lock:
+            self._conns.append(conn)
+            if self._cut:  # accepted into the black hole: never forwarded
+                conn.holed = True
+                self._spawn(self._pump, "relay-holed", client, None, "up", None, conn)
+                return
         try:
             upstream = socket.create_connection(self.target, timeout=2.0)
         except OSError:
@@ -175,18 +222,19 @@ class TcpRelay:
         for s in (client, upstream):
             s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._track(upstream)
+        conn.socks.append(upstream)
         with self._lock:
             self._connections += 1
-        self._pipe(client, upstream, "up")
-        self._pipe(upstream, client, "down")
+        self._pipe(client, upstream, "up", conn)
+        self._pipe(upstream, client, "down", conn)
 
-    def _pipe(self, src: socket.socket, dst: socket.socket, direction: str) -> None:
+    def _pipe(self, src: socket.socket, dst: socket.socket, direction: str, conn: _Conn) -> None:
         if self.delay_s == 0:
-            self._spawn(self._pump, f"relay-{direction}", src, dst, direction, None)
+            self._spawn(self._pump, f"relay-{direction}", src, dst, direction, None, conn)
             return
         held: queue.Queue = queue.Queue()
-        self._spawn(self._pump, f"relay-{direction}", src, dst, direction, held)
-        self._spawn(self._deliver_late, f"relay-{direction}-late", dst, held)
+        self._spawn(self._pump, f"relay-{direction}", src, dst, direction, held, conn)
+        self._spawn(self._deliver_late, f"relay-{direction}-late", dst, held, conn)
 
     def _count(self, direction: str, n: int) -> None:
         with self._lock:
@@ -195,8 +243,10 @@ class TcpRelay:
             else:
                 self._down += n
 
-    def _pump(self, src: socket.socket, dst: socket.socket, direction: str, held) -> None:
-        """Read from ``src``; write to ``dst`` now, or hand to the delay queue ``held``."""
+    def _pump(self, src: socket.socket, dst: socket.socket | None, direction: str, held,
+              conn: _Conn) -> None:
+        """Read from ``src``; write to ``dst`` now, or hand to the delay queue ``held``
+        (nothing once ``conn`` is holed: the bytes are read and dropped)."""
         rate = self.rate_bytes_per_s
         chunk = _CHUNK if rate is None else max(1, min(_CHUNK, int(rate / 100)))
         started, total = time.monotonic(), 0
@@ -205,6 +255,8 @@ class TcpRelay:
                 data = src.recv(chunk)
                 if not data:
                     break
+                if dst is None or conn.holed:
+                    continue
                 self._count(direction, len(data))
                 total += len(data)
                 if rate is not None and self._stopped.wait(
@@ -220,10 +272,10 @@ class TcpRelay:
         finally:
             if held is not None:
                 held.put(_STOP)
-            else:
+            elif dst is not None and not conn.holed:  # a black hole passes no FIN either
                 _half_close(dst)
 
-    def _deliver_late(self, dst: socket.socket, held: queue.Queue) -> None:
+    def _deliver_late(self, dst: socket.socket, held: queue.Queue, conn: _Conn) -> None:
         """Write each held chunk once its due time has come (a fixed one-way delay)."""
         try:
             while True:
@@ -234,11 +286,13 @@ class TcpRelay:
                 wait = due - time.monotonic()
                 if wait > 0 and self._stopped.wait(wait):
                     break
-                dst.sendall(data)
+                if not conn.holed:
+                    dst.sendall(data)
         except OSError:
             pass
         finally:
-            _half_close(dst)
+            if not conn.holed:
+                _half_close(dst)
 
 
 def _half_close(s: socket.socket) -> None:

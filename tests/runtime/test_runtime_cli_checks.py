@@ -105,12 +105,13 @@ def test_a_bad_mission_field_is_named_with_its_file(tmp_path, body, needle) -> N
         assert f"{mission}: {needle}" in out.stderr and "Traceback" not in out.stderr
 
 
-@pytest.mark.parametrize(("sensor_status", "exit_status"), [(2, 2), (-9, 0), (0, 0)])
+@pytest.mark.parametrize(("sensor_status", "exit_status"), [(2, 2), (-9, 2), (3, 2), (0, 0)])
 def test_launch_reports_failed_sensors_and_exits_2_on_their_bad_input(
         tmp_path, monkeypatch, capsys, sensor_status, exit_status) -> None:
     """The Actor finishes without a Sensor that failed: the mission ends, but tde launch
-    says which Sensor failed and why (its log's end), and a Sensor's bad input (status 2)
-    makes the launch's status 2."""
+    says which Sensor failed and why (its log's end), and any Sensor that failed (bad
+    input, lost Actor, killed) makes the launch's status 2; one a fault killed on purpose
+    does not (tests/faults/test_fault_command.py)."""
     import argparse
 
     import sim.launch as launch
