@@ -20,6 +20,12 @@ $(TEST_STAMP): $(STAMP)
 	# MAVProxy, a real ground station, for the ground-station tests: headless use needs
 	# only pyserial; its declared dependencies (vtk, opencv, ~1 GB) are not needed.
 	$(BIN)/pip install --quiet --no-deps mavproxy pyserial
+	# Debian's chromium and chromedriver for the browser test (tests/viewer/test_browser.py):
+	# installed as root when missing; otherwise that test skips and says why.
+	command -v chromedriver >/dev/null 2>&1 || [ "$$(id -u)" != 0 ] || \
+		DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium chromium-driver || \
+		{ apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q \
+		chromium chromium-driver; } || echo "no chromium: the browser test will skip"
 	touch $(TEST_STAMP)
 
 install: $(STAMP)

@@ -119,7 +119,7 @@ class ViewerState:
             return
         if isinstance(msg, EndView):
             self.end = msg
-            self._event("mission_ended", count=msg.steps)
+            self._event("mission_ended", count=msg.steps, source="actor")
             if msg.maps is not None:
                 self._set_maps(msg.maps, msg.steps)
             return
@@ -277,6 +277,8 @@ class ViewerState:
             elif m is not None:
                 truth = m.seen
             shape = list(m.shape) if m else (list(self.truth.shape) if truth else None)
-            return {"version": self.maps_version, "t": self.maps_t, "shape": shape,
+            final = self.end is not None and self.end.maps is not None
+            return {"version": self.maps_version, "t": self.maps_t, "final": final,
+                    "shape": shape,
                     "truth_source": self._truth_source(), "truth": _b64(truth),
                     "xhat": _b64(m.xhat if m else None), "h": _b64(m.h if m else None)}

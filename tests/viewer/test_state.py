@@ -91,6 +91,7 @@ def test_a_hand_made_mission_as_the_page_sees_it() -> None:
     assert snap["timing"][1] == [1, 2.0, 50.0, 1.0, True]
     maps = st.maps()
     assert maps["t"] == 3 and maps["truth_source"] == "mission" and maps["version"] == 2
+    assert maps["final"] is True
     truth_bytes = base64.b64decode(maps["truth"])
     assert list(truth_bytes) == [round(254 * v / 11) for v in range(12)]
     assert set(base64.b64decode(maps["xhat"])) == {64}  # round(255 * 0.25)
