@@ -202,3 +202,35 @@ def test_the_throttled_bus_applies_the_schedule_as_each_round_begins() -> None:
     assert [d.reason for _, d in bus.decisions] == [None, DropReason.LOSS, None]
     bus.close()
     assert Fault(kind="restart-actor", round=1).sensor is None
+
+
+# ------------------------------------------------------------------ the launcher's side
+def test_the_childrens_mission_is_the_users_with_every_fault(tmp_path) -> None:
+    from common.mission import load_mission
+    from sim.launch_faults import child_faults, children_mission
+
+    user = tmp_path / "in" / "m.toml"
+    user.parent.mkdir()
+    np.save(user.parent / "map.npy", np.zeros((32, 32)))
+    user.write_text('[mission]\nsensors = 2\nmap = "map.npy"\n[params]\nT = 9\n'
+                    'start = [3, 3]\ngoal = [28, 28]\n'
+                    '[[fault]]\nkind = "freeze"\nsensor = 1\nround = 2\nduration_s = 1\n')
+    faults = (*load_mission(user).faults,
+              *cli_faults(["drop:sensor=2,round=3,percent=50", "restart-actor:round=4"]))
+    out = children_mission(user, child_faults(faults, netns=False), tmp_path / "c.toml")
+    m = load_mission(out)
+    assert m.map == str(user.parent / "map.npy") and m.grid.shape == (32, 32)
+    assert [f.table() for f in m.faults] == [f.table() for f in faults]
+    assert [f.index for f in m.faults] == [1, 2, 3]  # "fault #N" of the Sensors' model
+    assert m.params.T == 9 and m.sensor_ids == [1, 2]
+    # with --netns the drop is iptables': the Sensors' model does not see it
+    assert [f.kind for f in child_faults(faults, netns=True)] == ["freeze", "restart-actor"]
+
+
+def test_netns_is_refused_without_root_before_anything_starts(monkeypatch) -> None:
+    from common.errors import UserError
+    from sim.launch_netns import check_netns
+
+    monkeypatch.setattr("os.geteuid", lambda: 1000)
+    with pytest.raises(UserError, match=r"^--netns: network namespaces need root"):
+        check_netns(mission(), [], vehicles=False)
