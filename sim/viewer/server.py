@@ -109,25 +109,32 @@ def _handler(state: ViewerState, page: bytes, closing: threading.Event,
             self.send_header("Content-Type", "text/event-stream")
             self.send_header("Cache-Control", "no-store")
             self.end_headers()
-            version, quiet = -1, 0.0
-            while not closing.is_set():
-                now = state.wait_change(version, 1.0)  # woken within 1 s to see closing
-                if closing.is_set():
-                    break
-                if now != version:
-                    version, quiet = now, 0.0
-                    data = json.dumps(state.snapshot(), allow_nan=False)
-                    self.wfile.write(f"event: state\ndata: {data}\n\n".encode())
-                    self.wfile.flush()
-                    closing.wait(min_interval_s)
-                    continue
-                quiet += 1.0
-                if quiet >= KEEPALIVE_S:
-                    quiet = 0.0
-                    self.wfile.write(b": keep-alive\n\n")
-                    self.wfile.flush()
+            stream_states(self.wfile, state, closing, min_interval_s)
 
         def log_message(self, format: str, *args: Any) -> None:
             log.debug("view: http %s", format % args)
 
     return Handler
+
+
+def stream_states(out: Any, state: ViewerState, closing: threading.Event,
+                  min_interval_s: float) -> None:
+    """Write one ``state`` event per change of ``state`` to ``out`` (at most every
+    ``min_interval_s``), a comment line after ``KEEPALIVE_S`` of quiet, until ``closing``."""
+    version, quiet = -1, 0.0
+    while not closing.is_set():
+        now = state.wait_change(version, 1.0)  # woken within 1 s to see closing
+        if closing.is_set():
+            break
+        if now != version:
+            version, quiet = now, 0.0
+            data = json.dumps(state.snapshot(), allow_nan=False)
+            out.write(f"event: state\ndata: {data}\n\n".encode())
+            out.flush()
+            closing.wait(min_interval_s)
+            continue
+        quiet += 1.0
+        if quiet >= KEEPALIVE_S:
+            quiet = 0.0
+            out.write(b": keep-alive\n\n")
+            out.flush()
