@@ -110,15 +110,17 @@ class FaultInjector:
         if self.waiting_first_round is not None:
             self.waiting_first_round.actor_first_round_at = self.clock()
             self.waiting_first_round = None
-        t = int(parts[1])
+        t = int(parts[1])  # "<=": a line lost across an Actor restart is caught up
         for rec in self.records:
             f = rec.fault
-            if f.round == t + 1 and "inject" not in rec.done:
+            if f.round <= t + 1 and "inject" not in rec.done:
                 rec.done.add("inject")
                 self._inject(rec)
-            if f.kind == "kill" and f.restart_round == t + 1 and "inject" in rec.done:
+            if f.kind == "kill" and f.restart_round is not None and f.restart_round <= t + 1 \
+                    and "inject" in rec.done:
                 self._restart_sensor(rec)
-            if f.kind == "drop" and f.until_round == t and "inject" in rec.done:
+            if f.kind == "drop" and f.until_round is not None and f.until_round <= t \
+                    and "inject" in rec.done and rec.ended_at is None:
                 self._end_drop(rec)
 
     def tick(self) -> None:
