@@ -32,8 +32,9 @@ install: $(STAMP)
 
 install-test: $(TEST_STAMP)
 
+# `make demo DEMO_ARGS=--view`: also watch it live at http://127.0.0.1:8765 (docs/viewer.md)
 demo: $(STAMP)
-	$(BIN)/tde demo
+	$(BIN)/tde demo $(DEMO_ARGS)
 
 test: $(TEST_STAMP)
 	$(BIN)/ruff check .

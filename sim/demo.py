@@ -22,6 +22,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--vehicles", action="store_true",
                    help="also fly one MAVLink vehicle per Sensor (lockstep)")
+    p.add_argument("--view", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                   help="watch it live in a browser (tde launch --view; default "
+                   "127.0.0.1:8765)")
     p.set_defaults(func=run)
 
 
@@ -35,4 +38,6 @@ def run(args: argparse.Namespace) -> int:
             "--snapshot", "8,30,61"]
     if args.vehicles:
         argv.append("--vehicles")
+    if args.view is not None:
+        argv += ["--view", args.view]
     return int(launch(parser.parse_args(argv)) or 0)

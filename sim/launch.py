@@ -87,6 +87,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="KIND:KEY=VALUE,...",
                    help="inject a fault, e.g. kill:sensor=2,round=5,restart_after_s=3 "
                    "(repeatable; the fields of [[fault]], docs/faults.md)")
+    p.add_argument("--view", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                   help="watch the mission live in a browser: a tde view peer serving its "
+                   "page on HOST:PORT (default 127.0.0.1:8765; port 0: a free one; "
+                   "docs/viewer.md); it stops with the launch")
     p.add_argument("--netns", action="store_true",
                    help="every process in its own network namespace, links shaped by tc "
                    "(root; docs/faults.md)")
@@ -103,6 +107,9 @@ def run(args: argparse.Namespace) -> int:
         mission.check_vehicles()
     if not args.timeout > 0:  # also refuses nan
         raise UserError("--timeout must be > 0 seconds")
+    if args.netns and args.view is not None:
+        raise UserError("--view does not work with --netns: the mission's namespaces have no "
+                        "route to this one; run tde view inside the Actor's namespace instead")
     if args.netns:
         from sim.launch_netns import check_netns
 
@@ -195,7 +202,7 @@ def _run_mission(args: argparse.Namespace, launch: Launch, mission: Any, vehicle
         stack.callback(net.close)
         injector = FaultInjector(launch, mission.faults, net) if mission.faults else None
         summary = run_launch(launch, mission, vehicles=vehicles, timeout=args.timeout,
-                             show=show, injector=injector)
+                             show=show, injector=injector, view=args.view)
     if injector is not None:
         from sim.launch_fault_report import fault_entries
 
@@ -222,11 +229,14 @@ def report_failed_sensors(summary: dict[str, Any], workdir: Path) -> dict[int, i
 
 
 def run_launch(launch: Launch, mission: Any, *, vehicles: bool, timeout: float,
-               show: Callable[[str], None], injector: Any = None) -> dict[str, Any]:
+               show: Callable[[str], None], injector: Any = None,
+               view: str | None = None) -> dict[str, Any]:
     """Start everything, follow the Actor (``injector``: a
-    :class:`sim.launch_faults.FaultInjector` fed its lines), always clean up; the merged
+    :class:`sim.launch_faults.FaultInjector` fed its lines; ``view``: the HOST:PORT of a
+    ``tde view`` page, started once the Actor listens), always clean up; the merged
     summary."""
     deadline = time.monotonic() + timeout
+    viewer = None
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
 
     def on_line(line: str) -> None:
@@ -240,6 +250,8 @@ def run_launch(launch: Launch, mission: Any, *, vehicles: bool, timeout: float,
             endpoints = launch.start_vehicles(mission.sensor_starts(), mission.grid.shape,
                                               mission.vehicles)
         launch.start_actor()
+        if view is not None:
+            viewer = start_view(launch, view)
         launch.start_sensors(endpoints)
         launch.wait(deadline, on_line, injector.tick if injector is not None else None)
         if injector is not None:
@@ -252,6 +264,8 @@ def run_launch(launch: Launch, mission: Any, *, vehicles: bool, timeout: float,
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if viewer is not None:
+            viewer.stop()
     launch.stop()  # only stragglers are left; the Actor has exited
     path = launch.workdir / "summary.json"
     try:
@@ -265,6 +279,27 @@ def run_launch(launch: Launch, mission: Any, *, vehicles: bool, timeout: float,
             entry["killed_by_fault"] = injector.killed_on_purpose(int(sid))
     path.write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def start_view(launch: Launch, http: str) -> Any:
+    """``tde view`` dialling the launch's Actor, serving its page on ``http`` (its log in
+    ``logs/view.log``; the mission file the children read gives it the true map); one
+    INFO line on stderr says where to open it."""
+    from sim.viewer.process import ViewerProcessError, start_viewer
+
+    args = launch.mission_args
+    config = args[args.index("--config") + 1] if "--config" in args else None
+    log_path = launch.workdir / "logs" / "view.log"
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_path, "ab") as logf:
+        try:
+            viewer = start_viewer([f"tcp/{launch.actor_host}:{launch.actor_port}"], http=http,
+                                  config=config, stderr=logf)
+        except ViewerProcessError as e:
+            raise LaunchError(f"--view {http}: {e}:\n{tail(log_path)}") from None
+    print(f"launch INFO view: open {viewer.url} to watch the mission (tde view, log "
+          f"{log_path})", file=sys.stderr, flush=True)
+    return viewer
 
 
 def _raise_interrupt(*_: object) -> None:
