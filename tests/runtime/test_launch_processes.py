@@ -46,9 +46,12 @@ def test_killed_sensor_is_dropped_restarted_one_rejoins_garbage_is_counted(tmp_p
     from common.transport.zenoh.config import ZenohSettings, make_config
 
     # paced, so the kill and the restart land while the Sensors still explore (unpaced, all
-    # 61 rounds can be over before the garbage below is even flushed)
+    # 61 rounds can be over before the garbage below is even flushed); an inbox that holds
+    # all 600 messages of garbage: with the default 256 an Actor slowed by a loaded machine
+    # drops the overflow, a real payload among it (inbox_dropped), and a round then waits
+    # for its deadline
     args = mission_file(tmp_path, "[mission]\nsensors = 2\nseed = 1\nround_deadline_s = 30\n"
-                                  "[params]\nT = 60\n" + PACED_LINK)
+                                  "inbox_capacity = 2048\n[params]\nT = 60\n" + PACED_LINK)
     with cleanup() as procs:
         actor, port = start_actor(procs, tmp_path, args)
         s1 = start_sensor_proc(procs, tmp_path, args, 1, port)
