@@ -46,12 +46,12 @@ def test_killed_sensor_is_dropped_restarted_one_rejoins_garbage_is_counted(tmp_p
     from common.transport.zenoh.config import ZenohSettings, make_config
 
     # paced, so the kill and the restart land while the Sensors still explore (unpaced, all
-    # 61 rounds can be over before the garbage below is even flushed); an inbox that holds
+    # 31 rounds can be over before the garbage below is even flushed); an inbox that holds
     # all 600 messages of garbage: with the default 256 an Actor slowed by a loaded machine
     # drops the overflow, a real payload among it (inbox_dropped), and a round then waits
     # for its deadline
     args = mission_file(tmp_path, "[mission]\nsensors = 2\nseed = 1\nround_deadline_s = 30\n"
-                                  "inbox_capacity = 2048\n[params]\nT = 60\n" + PACED_LINK)
+                                  "inbox_capacity = 2048\n[params]\nT = 30\n" + PACED_LINK)
     with cleanup() as procs:
         actor, port = start_actor(procs, tmp_path, args)
         s1 = start_sensor_proc(procs, tmp_path, args, 1, port)
@@ -67,7 +67,7 @@ def test_killed_sensor_is_dropped_restarted_one_rejoins_garbage_is_counted(tmp_p
         finally:
             rogue.close()
         killed_at = actor.latest_round()
-        assert killed_at < 50, "the kill must land while the Sensors explore (T = 60)"
+        assert killed_at < 20, "the kill must land while the Sensors explore (T = 30)"
         t_kill = time.monotonic()  # CLOCK_MONOTONIC: the same clock as the Actor's "at"
         os.killpg(s2.p.pid, signal.SIGKILL)  # no goodbye: the token vanishes with the link
         s2.wait(10)
@@ -82,11 +82,11 @@ def test_killed_sensor_is_dropped_restarted_one_rejoins_garbage_is_counted(tmp_p
     # ROUND lines are printed at a round's end, and a round or two may be under way when
     # the kill lands, so the round it is noticed in is not pinned; what matters is that
     # the lost token, not the 30 s round deadline, dropped it
-    assert killed_at < left_t < joined_t <= 60
+    assert killed_at < left_t < joined_t <= 30
     assert 0 < left["at"] - t_kill < 10.0, (left["at"], t_kill)
     assert s["runtime"]["deadline_misses"] == 0  # the dead Sensor never stalled a round
-    assert s["links"]["1"]["accepted_messages"] == 61
-    assert 0 < s["links"]["2"]["accepted_messages"] < 61
+    assert s["links"]["1"]["accepted_messages"] == 31
+    assert 0 < s["links"]["2"]["accepted_messages"] < 31
     assert s["verdicts"]["malformed"] > 0 and s["runtime"]["unknown_sender"] > 0
     assert s["reached_goal"] and s["runtime"]["receive_errors"] == 0
     rep2 = json.loads((tmp_path / "sensor2b.json").read_text())
