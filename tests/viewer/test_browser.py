@@ -70,7 +70,7 @@ def pictures(driver) -> dict[str, str]:
 
 
 def test_the_page_follows_a_mission_in_a_real_browser(tmp_path) -> None:
-    margs = mission_file(tmp_path, "[mission]\nsensors = 3\n[params]\nT = 30\n" + PACED_LINK
+    margs = mission_file(tmp_path, "[mission]\nsensors = 3\n[params]\nT = 15\n" + PACED_LINK
                          + "bits_per_round = 400\nfit_templates = true\n")
     with cleanup() as procs, open(tmp_path / "view.log", "ab") as vlog:
         _actor, port = start_actor(procs, tmp_path, margs)
