@@ -15,8 +15,11 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+import select
 import signal
+import subprocess
 import sys
+import time
 from collections.abc import Callable
 
 PR_SET_PDEATHSIG = 1
@@ -48,3 +51,42 @@ def die_with_parent(sig: int = signal.SIGTERM) -> Callable[[], None] | None:
             os._exit(1)
 
     return preexec
+
+
+def stop_child(process: subprocess.Popen, timeout: float = 5.0) -> int:
+    """SIGTERM, wait up to ``timeout`` s, then SIGKILL; close its stdout pipe; the exit
+    status (a vehicle's, a viewer's: the children a command started and now stops)."""
+    if process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(timeout)
+    if process.stdout is not None:
+        process.stdout.close()
+    return int(process.returncode)
+
+
+def read_line_with(process: subprocess.Popen, prefix: bytes, timeout: float
+                   ) -> tuple[bytes | None, int | None]:
+    """The first line of ``process``'s stdout pipe that starts with ``prefix`` (raw reads:
+    ``select`` sees every byte), within ``timeout`` s: ``(line, None)``; ``(None, None)`` if
+    none came in time, ``(None, status)`` if the child exited first."""
+    assert process.stdout is not None
+    fd, buf = process.stdout.fileno(), b""
+    deadline = time.monotonic() + timeout
+    while True:
+        for line in buf.split(b"\n")[:-1]:
+            if line.startswith(prefix):
+                return line, None
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return None, None
+        ready, _, _ = select.select([fd], [], [], remaining)
+        if not ready:
+            continue
+        chunk = os.read(fd, 4096)
+        if not chunk:
+            return None, process.wait(timeout=5)
+        buf += chunk

@@ -10,18 +10,16 @@ pymavlink (``udpout:127.0.0.1:PORT``, or ``tcp:...`` for ``transport="tcp"``).
 from __future__ import annotations
 
 import os
-import select
 import socket
 import subprocess
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 from common.errors import TdeError
-from sim.parent_death import die_with_parent
+from sim.parent_death import die_with_parent, read_line_with, stop_child
 
 _ROOT = Path(__file__).resolve().parents[2]
 _CLIENT_SCHEME = {"udpin": "udpout", "tcpin": "tcp", "udpout": "udpin", "tcp": "tcpin"}
@@ -61,16 +59,7 @@ class VehicleProcess:
 
     def stop(self, timeout: float = 5.0) -> int:
         """SIGTERM, wait up to ``timeout`` s, then SIGKILL. Returns the exit status."""
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(timeout)
-        if self.process.stdout is not None:
-            self.process.stdout.close()
-        return int(self.process.returncode)
+        return stop_child(self.process, timeout)
 
     def __enter__(self) -> VehicleProcess:
         return self
@@ -81,25 +70,12 @@ class VehicleProcess:
 
 def _read_ready(proc: subprocess.Popen[bytes], timeout: float) -> str:
     """The vehicle's ``READY ...`` line (raw reads: no buffering hides a line from select)."""
-    deadline = time.monotonic() + timeout
-    assert proc.stdout is not None
-    fd = proc.stdout.fileno()
-    buf = b""
-    while True:
-        for line in buf.split(b"\n")[:-1]:
-            if line.startswith(b"READY "):
-                return line.decode("ascii", "replace")
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            raise VehicleProcessError(f"vehicle did not report READY within {timeout:g} s")
-        ready, _, _ = select.select([fd], [], [], remaining)
-        if not ready:
-            continue
-        chunk = os.read(fd, 4096)
-        if not chunk:
-            code = proc.wait(timeout=5)
-            raise VehicleProcessError(f"vehicle exited with status {code} before READY")
-        buf += chunk
+    line, code = read_line_with(proc, b"READY ", timeout)
+    if line is not None:
+        return line.decode("ascii", "replace")
+    if code is not None:
+        raise VehicleProcessError(f"vehicle exited with status {code} before READY")
+    raise VehicleProcessError(f"vehicle did not report READY within {timeout:g} s")
 
 
 def start_vehicle(

@@ -10,17 +10,15 @@ serves on a free port by default and is waited for until it prints ``view: open 
 from __future__ import annotations
 
 import os
-import select
 import subprocess
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 from common.errors import TdeError
-from sim.parent_death import die_with_parent
+from sim.parent_death import die_with_parent, read_line_with, stop_child
 
 ROOT = Path(__file__).resolve().parents[2]
 OPEN_PREFIX = b"view: open "
@@ -41,16 +39,7 @@ class ViewerProcess:
 
     def stop(self, timeout: float = 5.0) -> int:
         """SIGTERM, wait up to ``timeout`` s, then SIGKILL; the exit status."""
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(timeout)
-        if self.process.stdout is not None:
-            self.process.stdout.close()
-        return int(self.process.returncode)
+        return stop_child(self.process, timeout)
 
     def __enter__(self) -> ViewerProcess:
         return self
@@ -94,22 +83,10 @@ def start_viewer(connect: Sequence[str] = (), *, http: str = "127.0.0.1:0",
 
 
 def _read_url(proc: subprocess.Popen[bytes], timeout: float) -> str:
-    """The URL of the child's ``view: open URL`` line (raw reads: select sees every byte)."""
-    assert proc.stdout is not None
-    fd, buf = proc.stdout.fileno(), b""
-    deadline = time.monotonic() + timeout
-    while True:
-        for line in buf.split(b"\n")[:-1]:
-            if line.startswith(OPEN_PREFIX):
-                return line[len(OPEN_PREFIX):].decode("ascii", "replace").strip()
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            raise ViewerProcessError(f"tde view said no 'view: open' line within {timeout:g} s")
-        ready, _, _ = select.select([fd], [], [], remaining)
-        if not ready:
-            continue
-        chunk = os.read(fd, 4096)
-        if not chunk:
-            code = proc.wait(timeout=5)
-            raise ViewerProcessError(f"tde view exited with status {code} before serving")
-        buf += chunk
+    """The URL of the child's ``view: open URL`` line."""
+    line, code = read_line_with(proc, OPEN_PREFIX, timeout)
+    if line is not None:
+        return line[len(OPEN_PREFIX):].decode("ascii", "replace").strip()
+    if code is not None:
+        raise ViewerProcessError(f"tde view exited with status {code} before serving")
+    raise ViewerProcessError(f"tde view said no 'view: open' line within {timeout:g} s")
