@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from actor.plan_values import plan_values
+from actor.plan_values import WallClaims, plan_values
 from actor.planner import plan_path
 from common.action_selector import apply_sensor_move, sensor_action_selector
 from common.codebook import Codebook
@@ -83,6 +83,7 @@ class ActorLogic:
         self.covered = np.zeros(n, dtype=bool)
         # the values the last plan priced (Eq. (cell_cost) of them): xhat, or plan_on's
         self.plan_values: np.ndarray | None = None
+        self.wall_claims = WallClaims(n)  # plan_on = "checked" (actor.plan_values)
         self.position: Cell = params.start
         self.trajectory: list[Cell] = [params.start]
         self.sensor_positions: dict[int, Cell] = dict(sensor_starts or {})
@@ -99,6 +100,9 @@ class ActorLogic:
     # -- sensing and planning --------------------------------------------------
     def observe(self, cells: np.ndarray, values: np.ndarray) -> None:
         """Record the Actor's own exact observations (alpha_j x = o_j)."""
+        if self.params.plan_on == "checked":
+            self.wall_claims.check(cells, values, np.isnan(self.decoder.exact),
+                                   eps=self.params.eps)
         self.decoder.observe_exact(cells, values)
 
     @property
@@ -126,8 +130,12 @@ class ActorLogic:
         if p.plan_on != "decode":
             lower, upper = (b.reshape(self.map_shape) for b in self.decoder.uncertainty_interval())
             seen = ~np.isnan(self.decoder.exact).reshape(self.map_shape)
-            xhat = plan_values(p.plan_on, xhat, lower, upper, eps=p.eps,
-                               sensed=self.sensor_informed(), seen=seen)
+            sensed = self.sensor_informed()
+            values = plan_values(p.plan_on, xhat, lower, upper, eps=p.eps, sensed=sensed,
+                                 seen=seen)
+            if p.plan_on == "checked":
+                values = self.wall_claims.values(values, xhat, lower, sensed, eps=p.eps)
+            xhat = values
         self.plan_values = xhat
         observed = self.observed_blocked if p.avoid_observed_obstacles else None
         result = plan_path(xhat, self.position, p.goal, a=p.a, eps=p.eps,

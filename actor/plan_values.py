@@ -38,6 +38,16 @@ Modes (``docs/design.md``, "Planning under compression uncertainty"):
     at the prior 0.5, as if nothing had been sent. Neither lure (a street mapped free is
     no cheaper than unknown ground) nor hidden route (a mean above ``eps`` that proves
     nothing is no wall). It gives up every Sensor value short of a proved wall.
+``checked``
+    ``warn`` while the Sensors' unproven walls hold up, ``proven`` once they do not. A
+    *claimed wall* is a cell Sensor data cover, the Actor has not seen, with ``xhat >
+    eps`` and ``lower <= eps`` (a wall by its mean, not proved). When the Actor sees a
+    cell that the last plan priced as a claimed wall, the claim is *checked* (right when
+    the cell's true value is ``> eps``). While ``(right + 1) / (checked + 2) >= 1/2`` (the
+    share of claims that held, with one right and one wrong claim as the prior) the
+    claims stand and the values are ``warn``'s; below it the claimed walls are priced at
+    the prior 0.5, as if nothing had been sent (``proven``'s value there), the rest as
+    ``warn``. :class:`WallClaims` keeps the count.
 ``lower``
     The optimistic bound: the values are ``lower`` (the least each cell can be).
 ``calibrated``
@@ -89,7 +99,7 @@ def plan_values(mode: str, xhat: np.ndarray, lower: np.ndarray, upper: np.ndarra
         if sensed is None:
             raise ValueError(f"plan_on {mode!r} needs the sensed cells")
         return np.where(sensed & (lower <= eps), PRIOR_MEAN, xhat)
-    if mode == "warn":
+    if mode in ("warn", "checked"):
         if sensed is None:
             raise ValueError(f"plan_on {mode!r} needs the sensed cells")
         return np.where(sensed, np.maximum(xhat, PRIOR_MEAN), xhat)
@@ -111,3 +121,40 @@ def calibrated_mean(xhat: np.ndarray, sensed: np.ndarray, *, eps: float) -> floa
     ``eps`` if lower) when there are none."""
     m = float(np.mean(xhat[sensed])) if np.any(sensed) else PRIOR_MEAN
     return min(m, eps)
+
+
+class WallClaims:
+    """The ``checked`` mode's evidence: which cells the last plan priced as unproven
+    Sensor walls, and how many of those the Actor has since seen (``checked``) and found
+    blocked (``right``). Map values in [0, 1]; cells are flat indices."""
+
+    def __init__(self, n_cells: int) -> None:
+        self.claimed = np.zeros(n_cells, dtype=bool)
+        self.checked = 0
+        self.right = 0
+
+    @property
+    def believed(self) -> bool:
+        """The claims stand while ``(right + 1) / (checked + 2) >= 1/2``."""
+        return 2 * (self.right + 1) >= self.checked + 2
+
+    def check(self, cells: np.ndarray, values: np.ndarray, unseen: np.ndarray, *,
+              eps: float) -> None:
+        """The Actor sees ``cells`` (flat) with exact ``values``; ``unseen``: the flat mask
+        of cells it had not seen before. Each first sight of a claimed wall is a check."""
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1)
+        values = np.asarray(values, dtype=float).reshape(-1)
+        first, index = np.unique(cells, return_index=True)  # a cell counts once per sight
+        hit = unseen[first] & self.claimed[first]
+        self.checked += int(hit.sum())
+        self.right += int((values[index][hit] > eps).sum())
+        self.claimed[first] = False
+
+    def values(self, warn_values: np.ndarray, xhat: np.ndarray, lower: np.ndarray,
+               sensed: np.ndarray, *, eps: float) -> np.ndarray:
+        """The ``checked`` values from ``warn``'s; records this plan's claimed walls."""
+        claimed = sensed & (xhat > eps) & (lower <= eps)
+        self.claimed = claimed.reshape(-1).copy()
+        if self.believed:
+            return warn_values
+        return np.where(claimed, PRIOR_MEAN, warn_values)

@@ -200,3 +200,45 @@ def test_a_mapped_detour_lures_planners_that_price_it_at_xhat(mode):
                                   "clip-calibrated", "lower"])
 def test_modes_that_price_unknown_ground_no_dearer_are_not_lured(mode):
     assert _detour_walk(mode, informed=True) == [(0, c) for c in range(DW)]
+
+
+# -- checked: claims the Actor can check ------------------------------------------------
+# ``checked`` believes the Sensors' unproven walls while (right + 1) / (checked + 2) >= 1/2
+# of those the Actor has seen itself held. In the corridor map above 48 of the window's 49
+# cells are walls: every claim the Actor checks on its way round holds, so it keeps them
+# and walks round, as ``warn`` does.
+def test_checked_keeps_claims_that_hold():
+    assert _corridor_walk("checked", informed=True) == _corridor_walk("warn", informed=True)
+
+
+# The same window, but only its far part is wall: columns 12-15 of rows 1-7 but the row-4
+# corridor, and (1, 11): 25 of 49 cells, o = 25/49 = 0.510 > eps, a wall by its mean and
+# not proved (interval [0, 1]). ``warn`` (and the paper's planner) walks round the whole
+# window by row 0: 33 cells. Both first walk along row 4; at (4, 7) the Actor's 5 x 5 view
+# takes in column 9, rows 2-6: five claimed walls, all free. (0 + 1) / (5 + 2) < 1/2:
+# ``checked`` prices the window as unknown ground from then on and goes straight, through
+# the corridor.
+def _gate_walk(mode: str) -> list:
+    x = np.zeros((HH, HW))
+    x[1:8, 12:16] = 1.0
+    x[4, 12:16] = 0.0
+    x[1, 11] = 1.0
+    p = Params(start=(4, 0), goal=(4, 24), plan_on=mode, max_actor_steps=200)
+    world = World(GridMap(x, source="gate"), actor_view=p.actor_view, sensor_view=p.sensor_view)
+    actor = ActorLogic(params=p, codebook=default_codebook(), fmt=PayloadFormat.from_params(p),
+                       map_shape=(HH, HW), selection=None)
+    cells = np.array([r * HW + c for r in range(1, 8) for c in range(9, 16)])
+    vals = x.reshape(-1)[cells]
+    actor.decoder.add(Abstraction(theta=10, cells=cells, group=np.zeros(49, dtype=np.int64),
+                                  mean=np.array([vals.mean()]), variance=np.array([vals.var()])))
+    actor.covered[cells] = True
+    traj = walk_alone(actor, world)
+    return traj, actor.wall_claims
+
+
+def test_checked_drops_claims_the_actor_finds_wrong():
+    warn, _ = _gate_walk("warn")
+    checked, claims = _gate_walk("checked")
+    assert (4, 12) not in warn and len(warn) > 25  # round the window
+    assert checked == [(4, c) for c in range(HW)]  # straight, through the corridor
+    assert claims.checked >= 5

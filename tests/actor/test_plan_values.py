@@ -116,3 +116,46 @@ def test_floor_lets_undecided_data_warn_but_not_lure():
     # seen 0.1 and proved free 0.02 / wall 0.95 keep xhat; the undecided 0.3 is raised
     # to the prior, the undecided 0.7 stays a warning; unknown stays the prior
     assert y.tolist() == [[0.1, 0.5, 0.7, 0.02, 0.95, 0.5]]
+
+
+# -- checked (actor.plan_values.WallClaims) ---------------------------------------------
+def test_wall_claims_belief_is_the_share_that_held_with_one_each_way_as_prior():
+    from actor.plan_values import WallClaims
+
+    c = WallClaims(4)
+    assert c.believed  # (0 + 1) / (0 + 2) = 1/2
+    for checked, right, believed in ((1, 0, False), (1, 1, True), (2, 1, True),
+                                     (3, 1, False), (4, 2, True), (5, 2, False)):
+        c.checked, c.right = checked, right
+        assert c.believed is believed, (checked, right)
+
+
+def test_wall_claims_count_each_first_sight_of_a_claimed_cell_once():
+    from actor.plan_values import WallClaims
+
+    c = WallClaims(6)
+    c.claimed[[1, 2, 3, 4]] = True
+    unseen = np.array([True, True, True, False, True, True])
+    # cells 1 (blocked), 2 (free, listed twice), 3 (already seen: no check), 5 (no claim)
+    c.check(np.array([1, 2, 2, 3, 5]), np.array([0.9, 0.1, 0.1, 1.0, 1.0]), unseen, eps=0.5)
+    assert (c.checked, c.right) == (2, 1)
+    assert c.claimed.tolist() == [False, False, False, False, True, False]
+
+
+def test_checked_values_are_warns_while_believed_else_claims_at_the_prior():
+    from actor.plan_values import PRIOR_MEAN, WallClaims, plan_values
+
+    eps = 0.5
+    xhat = np.array([[0.9, 0.9, 0.2, 0.6]])
+    lower = np.array([[0.0, 0.8, 0.0, 0.0]])  # cell 1: a proved wall
+    upper = np.ones((1, 4))
+    sensed = np.array([[True, True, True, False]])
+    warn = plan_values("warn", xhat, lower, upper, eps=eps, sensed=sensed,
+                       seen=np.zeros((1, 4), bool))
+    assert warn.tolist() == [[0.9, 0.9, 0.5, 0.6]]
+    c = WallClaims(4)
+    assert c.values(warn, xhat, lower, sensed, eps=eps).tolist() == warn.tolist()
+    assert c.claimed.tolist() == [True, False, False, False]  # only cell 0: unproved, sensed
+    c.checked = 1  # one wrong claim: (0 + 1) / (1 + 2) < 1/2
+    assert c.values(warn, xhat, lower, sensed, eps=eps).tolist() == [
+        [PRIOR_MEAN, 0.9, 0.5, 0.6]]
