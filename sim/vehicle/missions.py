@@ -73,9 +73,10 @@ class MissionProtocol:
 
     def _ack(self, conn: Any, msg: Any, result: int) -> None:
         src, kind = _source(msg), _mission_type(msg)
+        # counted before it goes out: a peer that has the ACK finds it counted
+        self.v.stats.mission_acks[ml.enums["MAV_MISSION_RESULT"][result].name] += 1
         self.v.send_guarded(conn.mav, lambda mav: mav.mission_ack_send(
             src[0], src[1], result, kind), "MISSION_ACK")
-        self.v.stats.mission_acks[ml.enums["MAV_MISSION_RESULT"][result].name] += 1
 
 
 def _source(msg: Any) -> tuple[int, int]:
