@@ -29,6 +29,7 @@ from deploy.netns import EmulatedNetwork, LinkSpec, NetnsError, NetnsUnavailable
 from deploy.netns_shaping import filter_ruleset
 from tests import netns_helpers
 from tests.netns_helpers import ROOT, result, tool, wait_ready
+from tests.runtime.launch_helpers import sigint_default
 
 netns_ok = netns_helpers.netns_ok  # the shared fixture (pytest finds fixtures by name)
 
@@ -294,6 +295,7 @@ def test_cli_up_prints_the_network_and_ctrl_c_tears_it_down(netns_ok) -> None:
         [PY, "-m", "deploy.netns_cli", "up", "--prefix", PREFIX, "--hosts", "actor,s1",
          "--link", "s1:rate_kbit=64,loss_pct=2", "--relay", "s1:actor:7447"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=sigint_default,
     )
     # read lines in a thread: select() on the pipe misses lines already in Python's buffer
     q: queue.Queue[str] = queue.Queue()

@@ -20,6 +20,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 
 
+def sigint_default() -> None:
+    """``preexec_fn``: SIGINT back to its default in the child. A shell ignores SIGINT in
+    what it starts in the background (``nohup make test &``), the child inherits that, and
+    Python then installs no KeyboardInterrupt handler: Ctrl-C tests would send it in vain."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class Proc:
     """A runtime process whose stdout lines are collected; killed on cleanup if still alive."""
 
@@ -29,7 +36,7 @@ class Proc:
         with open(log, "ab") as f:
             self.p = subprocess.Popen([sys.executable, "-m", module, *argv], cwd=ROOT, env=env,
                                       stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=f,
-                                      start_new_session=True)
+                                      start_new_session=True, preexec_fn=sigint_default)
         self.lines: queue.Queue = queue.Queue()
         self.seen: list[str] = []
         threading.Thread(target=self._read, daemon=True).start()

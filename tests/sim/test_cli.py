@@ -9,6 +9,7 @@ import sys
 import pytest
 
 from deploy.main import main
+from tests.runtime.launch_helpers import sigint_default
 
 BOSTON_START, BOSTON_GOAL = "4,6", "28,30"
 
@@ -170,7 +171,8 @@ def test_ctrl_c_keeps_the_finished_runs_and_leaves_no_worker_behind(tmp_path, bo
         [sys.executable, "-m", "deploy.main", "experiment", "scenario2", "--sims", "40",
          "--workers", "2", "--map", str(boston_path), "--map-size", "32", "--start",
          BOSTON_START, "--goal", BOSTON_GOAL, "--set", "T=6", "--out", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=sigint_default)
     partial = out / "runs.partial.csv"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not (
