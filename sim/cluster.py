@@ -24,7 +24,6 @@ import hashlib
 import logging
 import os
 import re
-import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -119,7 +118,10 @@ class DaskExecutor:
 
     def __enter__(self) -> DaskExecutor:
         try:
-            self._stack.enter_context(_sigterm_interrupts())
+            from sim.experiments import sigterm_interrupts
+
+            # SIGTERM stops the run as Ctrl-C: pending tasks cancelled, finished runs kept
+            self._stack.enter_context(sigterm_interrupts(once=False))
             self._connect()
             self._check_workers()
         except BaseException:
@@ -221,21 +223,3 @@ class DaskExecutor:
 
 def _first_line(e: BaseException) -> str:
     return (str(e).strip().splitlines() or [type(e).__name__])[0]
-
-
-@contextlib.contextmanager
-def _sigterm_interrupts():
-    """SIGTERM raises KeyboardInterrupt meanwhile: the run stops as on Ctrl-C (pending
-    tasks cancelled, the finished runs kept, exit status 130)."""
-    def interrupt(*_: object) -> None:
-        raise KeyboardInterrupt
-
-    try:
-        saved = signal.signal(signal.SIGTERM, interrupt)
-    except ValueError:  # not the main thread: leave SIGTERM alone
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, saved)

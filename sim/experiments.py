@@ -271,11 +271,13 @@ def _map(tasks, grid, params, workers, progress, on_run=None, diagnoses=None,
 
 
 @contextlib.contextmanager
-def sigterm_interrupts() -> Iterator[None]:
-    """SIGTERM raises KeyboardInterrupt meanwhile (once; a second one during the clean-up is
-    ignored): ``tde experiment`` stops as on Ctrl-C, its pool's workers terminated."""
+def sigterm_interrupts(*, once: bool = True) -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt meanwhile: ``tde experiment`` stops as on Ctrl-C,
+    its pool's workers terminated. ``once``: a second SIGTERM during the clean-up is
+    ignored (else it interrupts again). Outside the main thread SIGTERM is left alone."""
     def interrupt(*_: object) -> None:
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if once:
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
         raise KeyboardInterrupt
 
     try:
