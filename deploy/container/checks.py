@@ -75,8 +75,10 @@ def killed_sensor_dropped(summary: dict, killed: int, kept: list[int]) -> list[s
         got = links.get(str(sid), {}).get("accepted_messages")
         if got != rounds:
             problems.append(f"Sensor {sid}: {got} payloads accepted, expected {rounds}")
+    # Rounds count from 0: a Sensor that left in round t delivered at most rounds 0..t
+    # (t + 1 payloads, when it went after its payload of round t was in).
     got = links.get(str(killed), {}).get("accepted_messages")
-    if left and got is not None and not 0 < got <= left[0]:
+    if left and got is not None and not 0 < got <= left[0] + 1:
         problems.append(f"Sensor {killed}: {got} payloads accepted before it left in round "
                         f"{left[0]}")
     verdicts = summary.get("verdicts", {})

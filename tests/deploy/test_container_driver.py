@@ -80,6 +80,12 @@ def test_a_killed_sensor_must_have_left_mid_mission_and_the_others_stayed() -> N
     short["links"]["1"]["accepted_messages"] = 60
     assert checks.killed_sensor_dropped(short, 2, [1]) == [
         "Sensor 1: 60 payloads accepted, expected 61"]
+    # left during round 12 after its payload of round 12 was in: rounds 0..12 delivered
+    assert checks.killed_sensor_dropped(killed(accepted_by_killed=13), 2, [1]) == []
+    assert checks.killed_sensor_dropped(killed(accepted_by_killed=14), 2, [1]) == [
+        "Sensor 2: 14 payloads accepted before it left in round 12"]
+    assert "accepted before it left" in checks.killed_sensor_dropped(
+        killed(accepted_by_killed=0), 2, [1])[0]
     lost = killed()
     lost["reached_goal"] = False
     assert checks.killed_sensor_dropped(lost, 2, [1]) == ["the goal was not reached"]
