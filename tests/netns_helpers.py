@@ -1,5 +1,5 @@
-"""Shared helpers of the network-namespace tests (tests/deploy/test_netns.py and
-tests/faults/test_faults_netns.py).
+"""Shared helpers of the network-namespace tests (tests/deploy/test_netns.py,
+tests/faults/test_fault_command_netns.py, tests/deploy/test_cluster_netns.py).
 
 Gives :data:`ROOT`, the ``netns_ok`` fixture (it skips with the reason where namespaces
 cannot be made here, and fails instead under ``CI=true``: CI runs as root, so the netns

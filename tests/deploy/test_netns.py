@@ -7,7 +7,7 @@ its runners ``tool``/``wait_ready``/``result`` in tests/netns_helpers.py);
 each test is bounded by a timeout and the network is torn down by the context manager
 even when an assertion fails. Without root or namespace support the netns tests skip with
 the reason, except under CI=true, where that is a failure (CI here runs as root): the
-``netns_ok`` fixture of tests/netns_helpers.py, shared with tests/faults/test_faults_netns.py.
+``netns_ok`` fixture of tests/netns_helpers.py, shared with the other netns tests.
 """
 
 from __future__ import annotations

@@ -68,6 +68,17 @@ def test_partition_loss_and_rate_through_the_namespaces(netns_ok, tmp_path) -> N
     assert rate["mechanism"] == "tc tbf" and rate["payloads_lost"] == 0
     assert s["verdicts"]["malformed"] == 0 and s["reached_goal"]
     assert s["exit_status"] == {"actor": 0, "sensor1": 0, "sensor2": 0}
+    # the figures of docs/faults.md, "Measured" (run with -s to see them)
+    back = [e["at"] for e in s["runtime"]["membership"]
+            if e["sensor"] == 2 and e["event"] == "joined" and e["at"] > part["ended_at"]]
+    rounds = s["runtime"]["rounds_communicated"]
+    print(f"MEASURE partition detected_ms={part['detected_after_ms']:.0f} "
+          f"rejoined_after_heal_s={back[0] - part['ended_at']:.2f} "
+          f"rejoined_round={part['rejoined_round']}")
+    print(f"MEASURE loss10 sensor1_accepted={s['links']['1']['accepted_messages']}/{rounds} "
+          f"malformed={s['verdicts']['malformed']} stale={s['verdicts']['stale']} "
+          f"deadline_misses={s['runtime']['deadline_misses']} "
+          f"round_wait_ms_median={s['runtime']['round_wait_ms_median']:.0f}")
 
 
 @pytest.mark.timeout(120)
