@@ -28,6 +28,7 @@ from common.grid import Cell
 from common.messages import PlanMessage, sensor_id_from_key
 from common.methods import Selection
 from common.params import Params
+from common.uncertainty import free_share_bound
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +85,10 @@ class ActorLogic:
         # the values the last plan priced (Eq. (cell_cost) of them): xhat, or plan_on's
         self.plan_values: np.ndarray | None = None
         self.wall_claims = WallClaims(n)  # plan_on = "checked" (actor.plan_values)
+        # plan_on = "majority": per cell the least free-share bound of the abstractions
+        # added so far (common.uncertainty.free_share_bound), and how many were taken in
+        self._free_share = np.ones(n)
+        self._free_share_taken = 0
         self.position: Cell = params.start
         self.trajectory: list[Cell] = [params.start]
         self.sensor_positions: dict[int, Cell] = dict(sensor_starts or {})
@@ -114,6 +119,21 @@ class ActorLogic:
         """``(H, W)`` bool: cells a received abstraction covers that the Actor has not seen."""
         return (self.covered & np.isnan(self.decoder.exact)).reshape(self.map_shape)
 
+    def free_share(self) -> np.ndarray:
+        """``(H, W)``: per cell the least bound on the traversable share of a compressed
+        cell containing it (:func:`common.uncertainty.free_share_bound`; 1 where none
+        does). A payload sent without the variance has no spread to test its means by:
+        where its mean is above ``eps`` the bound is taken as 0 (the claim stands, as with
+        ``warn``). Updated with the abstractions added since the last call."""
+        new = self.decoder.added_since(self._free_share_taken)
+        for ab in new:
+            cells, q = free_share_bound(ab, self.params.eps)
+            if ab.variance is None:  # no spread sent to test the mean's claim by: it stands
+                q = np.where(q < 1.0, 0.0, q)
+            np.minimum.at(self._free_share, cells, q)
+        self._free_share_taken += len(new)
+        return self._free_share.reshape(self.map_shape)
+
     def estimate(self) -> np.ndarray:
         """xhat*_t on the map grid, Eq. (decod_paper) over C^A_t."""
         return self.decoder.decode().xhat.reshape(self.map_shape)
@@ -131,8 +151,9 @@ class ActorLogic:
             lower, upper = (b.reshape(self.map_shape) for b in self.decoder.uncertainty_interval())
             seen = ~np.isnan(self.decoder.exact).reshape(self.map_shape)
             sensed = self.sensor_informed()
+            share = self.free_share() if p.plan_on == "majority" else None
             values = plan_values(p.plan_on, xhat, lower, upper, eps=p.eps, sensed=sensed,
-                                 seen=seen)
+                                 seen=seen, free_share=share)
             if p.plan_on == "checked":
                 values = self.wall_claims.values(values, xhat, lower, sensed, eps=p.eps)
             xhat = values

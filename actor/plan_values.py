@@ -48,6 +48,19 @@ Modes (``docs/design.md``, "Planning under compression uncertainty"):
     claims stand and the values are ``warn``'s; below it the claimed walls are priced at
     the prior 0.5, as if nothing had been sent (``proven``'s value there), the rest as
     ``warn``. :class:`WallClaims` keeps the count.
+``majority``
+    ``warn``, except that an unproven Sensor wall stands only where the data prove that
+    most of a window it lies in is blocked. A cell Sensor data cover and the Actor has not
+    seen, with ``xhat > eps`` and ``lower <= eps``, is a wall (priced at ``xhat``) when
+    some compressed cell containing it has at most a share ``WALL_SHARE = 1/2`` of
+    traversable cells by Cantelli's inequality on its mean and variance
+    (:func:`common.uncertainty.free_share_bound`, ``free_share``); otherwise it is priced
+    at the prior 0.5, as if nothing had been sent. Proved walls (``lower > eps``) stay
+    walls; every other Sensor-informed cell is priced as ``warn`` prices it. A payload
+    sent without the variance cannot be tested so: its means above ``eps`` stand (free
+    share 0, ``ActorLogic.free_share``), as with ``warn``. A window
+    that is mostly wall keeps its claim (a corridor under a mean of 6/7 stays hidden); a
+    mixed window whose mean is just above ``eps`` hides no route.
 ``lower``
     The optimistic bound: the values are ``lower`` (the least each cell can be).
 ``calibrated``
@@ -77,13 +90,21 @@ PLAN_ON = PLAN_ON_MODES
 #: The decoder's prior mean of every cell (Eq. decod_paper: E[x_j] = 1/2).
 PRIOR_MEAN = 0.5
 
+#: ``majority``: an unproven Sensor wall stands where at most this share of a compressed
+#: cell containing it can be traversable (most of the window is blocked).
+WALL_SHARE = 0.5
+
 
 def plan_values(mode: str, xhat: np.ndarray, lower: np.ndarray, upper: np.ndarray, *,
                 eps: float, sensed: np.ndarray | None = None,
-                seen: np.ndarray | None = None) -> np.ndarray:
+                seen: np.ndarray | None = None,
+                free_share: np.ndarray | None = None) -> np.ndarray:
     """The ``(H, W)`` values whose Eq. (cell_cost) the planner minimises (see module).
-    The calibrated modes, ``warn`` and ``proven`` need ``sensed`` (bool: Sensor data cover the cell,
-    the Actor has not seen it) and ``seen`` (bool: the Actor observed it exactly)."""
+    The calibrated modes, ``warn``, ``proven`` and ``majority`` need ``sensed`` (bool:
+    Sensor data cover the cell, the Actor has not seen it) and ``seen`` (bool: the Actor
+    observed it exactly); ``majority`` also ``free_share`` (per cell, the least bound
+    :func:`common.uncertainty.free_share_bound` of a compressed cell containing it; 1
+    where none does)."""
     if mode == "decode":
         return xhat
     if mode == "lower":
@@ -99,6 +120,13 @@ def plan_values(mode: str, xhat: np.ndarray, lower: np.ndarray, upper: np.ndarra
         if sensed is None:
             raise ValueError(f"plan_on {mode!r} needs the sensed cells")
         return np.where(sensed & (lower <= eps), PRIOR_MEAN, xhat)
+    if mode == "majority":
+        if sensed is None or free_share is None:
+            raise ValueError(f"plan_on {mode!r} needs the sensed cells and the free shares")
+        wall = xhat > eps
+        kept = (lower > eps) | (wall & (free_share <= WALL_SHARE))
+        informed = np.where(kept, xhat, np.where(wall, PRIOR_MEAN, np.maximum(xhat, PRIOR_MEAN)))
+        return np.where(sensed, informed, xhat)
     if mode in ("warn", "checked"):
         if sensed is None:
             raise ValueError(f"plan_on {mode!r} needs the sensed cells")

@@ -131,7 +131,8 @@ _CELL_FIELDS = {"start", "goal"}
 #: String fields and their allowed values.
 #: What the planner may price (actor.plan_values): Params.plan_on.
 PLAN_ON_MODES = ("decode", "floor", "interval", "interval-clip", "lower", "calibrated",
-                 "interval-calibrated", "clip-calibrated", "warn", "proven", "checked")
+                 "interval-calibrated", "clip-calibrated", "warn", "proven", "checked",
+                 "majority")
 _CHOICE_FIELDS = {"plan_on": PLAN_ON_MODES}
 
 

@@ -42,6 +42,36 @@ def member_bounds(ab: Abstraction) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return ab.cells, lower, upper
 
 
+def free_share_bound(ab: Abstraction, eps: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(cells, q)``: for every member ``j`` of ``ab``, a bound ``q`` on the share of its
+    compressed cell ``i``'s ``N_i`` cells that are traversable (``x <= eps``, Eq.
+    (cell_cost)); the ``plan_on = "majority"`` evidence (actor.plan_values).
+
+    Cantelli's one-sided inequality on the empirical distribution of the ``N_i`` values
+    (mean ``m_i``, variance ``V_i`` of Eq. (variance)): for ``k = m_i - eps > 0`` the share
+    of values ``<= m_i - k`` is at most ``V_i / (V_i + k^2)``; for ``m_i <= eps`` nothing is
+    bounded (``q = 1``). The bound is increasing in ``V_i`` and decreasing in ``k``, so the
+    largest variance and the smallest mean the payload allows are used: ``m_i >= o_i -
+    mean_tol`` and ``V_i <= V_i + var_tol`` (quantised payloads, as in
+    :func:`member_bounds`), and ``V_i <= m (1 - m)`` for values in [0, 1] (the whole bound
+    when the variance is not transmitted; ``m`` over ``o_i +- mean_tol``). Unlike Eq.
+    (x_bounds), which must hold for one cell carrying all the spread, this bounds how many
+    cells can be free: a window of values 0.6-1.0 proves no cell a wall (``nu = sqrt(49
+    V)`` is 0.8) but at most 13 % of it free. Units: shares in [0, 1].
+    """
+    g = ab.group
+    lo = ab.mean - ab.mean_tol
+    hi = ab.mean + ab.mean_tol
+    m = np.clip(np.where(hi < 0.5, hi, np.where(lo > 0.5, lo, 0.5)), 0.0, 1.0)
+    spread = m * (1.0 - m)  # the largest variance of values in [0, 1] with such a mean
+    if ab.variance is not None:
+        spread = np.minimum(spread, np.maximum(ab.variance + ab.var_tol, 0.0))
+    k = lo - eps
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = np.where(k > 0, spread / (spread + k * k), 1.0)
+    return ab.cells, q[g]
+
+
 def tighten(lower: np.ndarray, upper: np.ndarray, ab: Abstraction) -> None:
     """Intersect the interval ``[lower, upper]`` (in place, shape (N,)) with ``ab``'s bounds."""
     cells, lo, hi = member_bounds(ab)

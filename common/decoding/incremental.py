@@ -53,6 +53,15 @@ class IncrementalDecoder:
         return view
 
     @property
+    def n_abstractions(self) -> int:
+        """How many abstractions were added so far."""
+        return len(self._cs.abstractions)
+
+    def added_since(self, k: int) -> list[Abstraction]:
+        """The abstractions added after the first ``k``, in the order they were added."""
+        return self._cs.abstractions[k:]
+
+    @property
     def constraint_set(self) -> ConstraintSet:
         """A copy of what was added so far."""
         return self._cs.copy()

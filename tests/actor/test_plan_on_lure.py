@@ -93,7 +93,7 @@ def test_the_papers_planner_is_lured_into_the_window_and_pays_for_it():
 
 @pytest.mark.parametrize(
     "mode", ["floor", "interval", "interval-calibrated", "clip-calibrated", "calibrated",
-             "lower", "warn", "proven"])
+             "lower", "warn", "proven", "majority"])
 def test_uncertainty_aware_modes_go_straight(mode):
     cost, traj, first = _walk(mode, informed=True)
     assert first == tuple((1, col) for col in range(W))
@@ -196,8 +196,8 @@ def test_a_mapped_detour_lures_planners_that_price_it_at_xhat(mode):
     assert len(traj) == 61
 
 
-@pytest.mark.parametrize("mode", ["warn", "proven", "calibrated", "interval-calibrated",
-                                  "clip-calibrated", "lower"])
+@pytest.mark.parametrize("mode", ["warn", "proven", "majority", "calibrated",
+                                  "interval-calibrated", "clip-calibrated", "lower"])
 def test_modes_that_price_unknown_ground_no_dearer_are_not_lured(mode):
     assert _detour_walk(mode, informed=True) == [(0, c) for c in range(DW)]
 
@@ -242,3 +242,30 @@ def test_checked_drops_claims_the_actor_finds_wrong():
     assert (4, 12) not in warn and len(warn) > 25  # round the window
     assert checked == [(4, c) for c in range(HW)]  # straight, through the corridor
     assert claims.checked >= 5
+
+
+# -- majority: claims most of whose window the data prove blocked -------------------------
+# ``majority`` keeps an unproven wall where Cantelli's inequality on the window's mean and
+# variance bounds its traversable share by 1/2. The corridor window (42 walls in 49):
+# o = 6/7, V = (6/7)(1/7) = 0.122, k = o - eps = 0.356: q = V / (V + k^2) = 0.491 <= 1/2,
+# so the claim stands and it walks round as ``warn`` does (the corridor stays hidden: the
+# price of keeping walls that are mostly walls). The gate window (25 walls in 49):
+# o = 0.510, k = 0.009, q = 0.9997: no majority, priced as unknown ground, and it goes
+# straight through, as ``proven`` does.
+def test_majority_keeps_a_window_that_is_mostly_wall():
+    from common.uncertainty import free_share_bound
+    x = _corridor_truth()
+    cells = np.array([r * HW + c for r in range(1, 8) for c in range(9, 16)])
+    vals = x.reshape(-1)[cells]
+    ab = Abstraction(theta=10, cells=cells, group=np.zeros(49, dtype=np.int64),
+                     mean=np.array([vals.mean()]), variance=np.array([vals.var()]))
+    q = free_share_bound(ab, Params().eps)[1][0]
+    assert q == pytest.approx((6 / 49) / (6 / 49 + (6 / 7 - 0.501) ** 2)) and q <= 0.5
+    assert _corridor_walk("majority", informed=True) == _corridor_walk("warn", informed=True)
+
+
+def test_majority_drops_a_mixed_window_just_above_eps():
+    warn, _ = _gate_walk("warn")
+    majority, _ = _gate_walk("majority")
+    assert (4, 12) not in warn and len(warn) > 25
+    assert majority == [(4, c) for c in range(HW)]

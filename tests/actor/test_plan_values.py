@@ -94,6 +94,27 @@ def test_proven_keeps_only_proved_walls():
         plan_values("proven", x, lower, upper, eps=EPS)
 
 
+def test_majority_keeps_proved_walls_and_claims_most_of_whose_window_is_blocked():
+    # the cells of the warn test, a seventh: an unproven wall by xhat (0.7) whose window has
+    # at most 30 % free cells (free_share 0.3); the fifth's window may be 80 % free
+    x, lower, upper, sensed = SIX
+    x7 = np.append(x, [[0.7]], axis=1)
+    lower7, upper7 = np.append(lower, [[0.0]], axis=1), np.append(upper, [[1.0]], axis=1)
+    sensed7 = np.append(sensed, [[True]], axis=1)
+    share = np.array([[1.0, 1.0, 1.0, 0.0, 0.8, 1.0, 0.3]])
+    y = plan_values("majority", x7, lower7, upper7, eps=EPS, sensed=sensed7, free_share=share)
+    # seen 0.1 and no-data 0.5 as the paper; undecided 0.3 and proved free 0.02 at the
+    # prior (warn); proved wall kept; the claim on a window up to 80 % free at the prior;
+    # the claim on a mostly blocked one kept
+    assert y.tolist() == [[0.1, 0.5, 0.5, 0.95, 0.5, 0.5, 0.7]]
+    # a share of exactly 1/2 is a majority
+    half = np.array([[1.0, 1.0, 1.0, 1.0, 0.5, 1.0, 0.3]])
+    assert plan_values("majority", x7, lower7, upper7, eps=EPS, sensed=sensed7,
+                       free_share=half)[0, 4] == 0.7
+    with pytest.raises(ValueError, match="free shares"):
+        plan_values("majority", x, lower, upper, eps=EPS, sensed=sensed)
+
+
 def test_calibrated_mean_is_capped_at_eps_and_defaults_to_the_prior():
     assert calibrated_mean(np.array([0.9, 0.9]), np.array([True, True]), eps=EPS) == EPS
     assert calibrated_mean(np.array([0.9]), np.array([False]), eps=EPS) == 0.5
@@ -159,3 +180,55 @@ def test_checked_values_are_warns_while_believed_else_claims_at_the_prior():
     c.checked = 1  # one wrong claim: (0 + 1) / (1 + 2) < 1/2
     assert c.values(warn, xhat, lower, sensed, eps=eps).tolist() == [
         [PRIOR_MEAN, 0.9, 0.5, 0.6]]
+
+
+def test_the_actors_free_shares_are_the_least_bound_of_every_abstraction_added():
+    from actor.node import ActorLogic
+    from common.codebook import default_codebook
+    from common.codec import PayloadFormat
+    from common.uncertainty import free_share_bound
+    from tests.reference_decoder import random_partition, smooth_map, window_abstraction
+
+    rng = np.random.default_rng(7)
+    shape = (12, 12)
+    truth = smooth_map(rng, shape).ravel()
+    p = Params(start=(0, 0), goal=(11, 11), plan_on="majority")
+    actor = ActorLogic(params=p, codebook=default_codebook(), fmt=PayloadFormat.from_params(p),
+                       map_shape=shape, selection=None)
+    added = []
+    for batch in range(3):  # taken in between calls, as rounds close
+        for _ in range(2):
+            centre = (int(rng.integers(3, 9)), int(rng.integers(3, 9)))
+            ab = window_abstraction(truth, shape, centre, random_partition(rng),
+                                    variance=bool(rng.integers(2)))
+            actor.decoder.add(ab)
+            added.append(ab)
+        got = actor.free_share()
+        want = np.ones(truth.size)  # the slow form: every cell against every member bound
+        for ab in added:
+            cells, q = free_share_bound(ab, p.eps)
+            for c, qc in zip(cells, q, strict=True):
+                # without the variance a mean above eps stands: its bound is 0
+                qc = 0.0 if ab.variance is None and qc < 1.0 else qc
+                want[c] = min(want[c], qc)
+        assert np.array_equal(got.reshape(-1), want), batch
+    assert {ab.variance is None for ab in added} == {True, False}  # both kinds were tried
+
+
+def test_majority_lets_a_mean_sent_without_the_variance_stand():
+    # AS sends means only: nothing tests a mean above eps, so its claim stands (bound 0),
+    # where the box's spread bound would have dropped it (0.7: q = 0.21 / (0.21 + 0.04))
+    from actor.node import ActorLogic
+    from common.codebook import default_codebook
+    from common.codec import PayloadFormat
+    from common.constraints import Abstraction
+    from common.uncertainty import free_share_bound
+
+    p = Params(start=(0, 0), goal=(1, 3), plan_on="majority")
+    actor = ActorLogic(params=p, codebook=default_codebook(), fmt=PayloadFormat.from_params(p),
+                       map_shape=(2, 4), selection=None)
+    ab = Abstraction(theta=0, cells=np.arange(8), group=np.array([0, 0, 0, 0, 1, 1, 1, 1]),
+                     mean=[0.7, 0.4], variance=None)
+    assert free_share_bound(ab, p.eps)[1][0] == pytest.approx(0.21 / (0.21 + 0.199 ** 2))
+    actor.decoder.add(ab)
+    assert actor.free_share().tolist() == [[0.0] * 4, [1.0] * 4]
