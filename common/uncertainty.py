@@ -54,7 +54,8 @@ def free_share_bound(ab: Abstraction, eps: float) -> tuple[np.ndarray, np.ndarra
     largest variance and the smallest mean the payload allows are used: ``m_i >= o_i -
     mean_tol`` and ``V_i <= V_i + var_tol`` (quantised payloads, as in
     :func:`member_bounds`), and ``V_i <= m (1 - m)`` for values in [0, 1] (the whole bound
-    when the variance is not transmitted; ``m`` over ``o_i +- mean_tol``). Unlike Eq.
+    when the variance is not transmitted; ``m`` over ``o_i +- mean_tol``; 0 for a
+    compressed cell of one cell, whose value is its mean). Unlike Eq.
     (x_bounds), which must hold for one cell carrying all the spread, this bounds how many
     cells can be free: a window of values 0.6-1.0 proves no cell a wall (``nu = sqrt(49
     V)`` is 0.8) but at most 13 % of it free. Units: shares in [0, 1].
@@ -64,6 +65,7 @@ def free_share_bound(ab: Abstraction, eps: float) -> tuple[np.ndarray, np.ndarra
     hi = ab.mean + ab.mean_tol
     m = np.clip(np.where(hi < 0.5, hi, np.where(lo > 0.5, lo, 0.5)), 0.0, 1.0)
     spread = m * (1.0 - m)  # the largest variance of values in [0, 1] with such a mean
+    spread = np.where(ab.sizes == 1, 0.0, spread)  # one cell: its value is the mean
     if ab.variance is not None:
         spread = np.minimum(spread, np.maximum(ab.variance + ab.var_tol, 0.0))
     k = lo - eps

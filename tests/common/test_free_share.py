@@ -90,3 +90,10 @@ def test_no_group_has_more_free_cells_than_its_bound(seed: int, bits: int, varia
         members = ab.cells[ab.group == g]
         share = float(np.mean(truth[members] <= EPS))
         assert share <= q[ab.group == g][0] + 1e-12
+
+
+def test_a_single_cell_without_the_variance_is_its_mean():
+    # N_i = 1: no spread, so a mean above eps is a wall (0) and one at or below it is free
+    ab = Abstraction(theta=1, cells=np.array([0, 1]), group=np.array([0, 1]), mean=[0.7, 0.4],
+                     variance=None)
+    assert free_share_bound(ab, EPS)[1].tolist() == [0.0, 1.0]
