@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from actor.plan_values import WallClaims, plan_values
+from actor.plan_values import MAJORITY_MODES, WallClaims, plan_values
 from actor.planner import plan_path
 from common.action_selector import apply_sensor_move, sensor_action_selector
 from common.codebook import Codebook
@@ -85,8 +85,8 @@ class ActorLogic:
         # the values the last plan priced (Eq. (cell_cost) of them): xhat, or plan_on's
         self.plan_values: np.ndarray | None = None
         self.wall_claims = WallClaims(n)  # plan_on = "checked" (actor.plan_values)
-        # plan_on = "majority": per cell the least free-share bound of the abstractions
-        # added so far (common.uncertainty.free_share_bound), and how many were taken in
+        # the majority modes (actor.plan_values): per cell the least free-share bound of the
+        # abstractions added so far (common.uncertainty.free_share_bound), how many taken in
         self._free_share = np.ones(n)
         self._free_share_taken = 0
         self.position: Cell = params.start
@@ -124,12 +124,14 @@ class ActorLogic:
         cell containing it (:func:`common.uncertainty.free_share_bound`; 1 where none
         does). A payload sent without the variance has no spread to test its means by:
         where its mean is above ``eps`` the bound is taken as 0 (the claim stands, as with
-        ``warn``). Updated with the abstractions added since the last call."""
+        ``warn``), except with ``plan_on = "majority-strict"``, which keeps the box's bound
+        (:func:`common.uncertainty.free_share_bound`). Updated with the abstractions added
+        since the last call."""
         new = self.decoder.added_since(self._free_share_taken)
         for ab in new:
             cells, q = free_share_bound(ab, self.params.eps)
-            if ab.variance is None:  # no spread sent to test the mean's claim by: it stands
-                q = np.where(q < 1.0, 0.0, q)
+            if ab.variance is None and self.params.plan_on != "majority-strict":
+                q = np.where(q < 1.0, 0.0, q)  # no spread sent to test the claim by: it stands
             np.minimum.at(self._free_share, cells, q)
         self._free_share_taken += len(new)
         return self._free_share.reshape(self.map_shape)
@@ -151,7 +153,7 @@ class ActorLogic:
             lower, upper = (b.reshape(self.map_shape) for b in self.decoder.uncertainty_interval())
             seen = ~np.isnan(self.decoder.exact).reshape(self.map_shape)
             sensed = self.sensor_informed()
-            share = self.free_share() if p.plan_on == "majority" else None
+            share = self.free_share() if p.plan_on in MAJORITY_MODES else None
             values = plan_values(p.plan_on, xhat, lower, upper, eps=p.eps, sensed=sensed,
                                  seen=seen, free_share=share)
             if p.plan_on == "checked":

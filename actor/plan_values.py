@@ -58,7 +58,11 @@ Modes (``docs/design.md``, "Planning under compression uncertainty"):
     at the prior 0.5, as if nothing had been sent. Proved walls (``lower > eps``) stay
     walls; every other Sensor-informed cell is priced as ``warn`` prices it. A payload
     sent without the variance cannot be tested so: its means above ``eps`` stand (free
-    share 0, ``ActorLogic.free_share``), as with ``warn``. A window
+    share 0, ``ActorLogic.free_share``), as with ``warn``.
+``majority-strict``
+    As ``majority``, but a payload sent without the variance is tested by the box's
+    spread bound ``V_i <= m_i (1 - m_i)`` (a whole-window mean needs ``m_i >= 0.854`` for a
+    majority). A window
     that is mostly wall keeps its claim (a corridor under a mean of 6/7 stays hidden); a
     mixed window whose mean is just above ``eps`` hides no route.
 ``lower``
@@ -94,6 +98,9 @@ PRIOR_MEAN = 0.5
 #: cell containing it can be traversable (most of the window is blocked).
 WALL_SHARE = 0.5
 
+#: The modes that price with the free-share bounds (``ActorLogic.free_share``).
+MAJORITY_MODES = ("majority", "majority-strict")
+
 
 def plan_values(mode: str, xhat: np.ndarray, lower: np.ndarray, upper: np.ndarray, *,
                 eps: float, sensed: np.ndarray | None = None,
@@ -120,7 +127,7 @@ def plan_values(mode: str, xhat: np.ndarray, lower: np.ndarray, upper: np.ndarra
         if sensed is None:
             raise ValueError(f"plan_on {mode!r} needs the sensed cells")
         return np.where(sensed & (lower <= eps), PRIOR_MEAN, xhat)
-    if mode == "majority":
+    if mode in MAJORITY_MODES:
         if sensed is None or free_share is None:
             raise ValueError(f"plan_on {mode!r} needs the sensed cells and the free shares")
         wall = xhat > eps

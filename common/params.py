@@ -132,7 +132,7 @@ _CELL_FIELDS = {"start", "goal"}
 #: What the planner may price (actor.plan_values): Params.plan_on.
 PLAN_ON_MODES = ("decode", "floor", "interval", "interval-clip", "lower", "calibrated",
                  "interval-calibrated", "clip-calibrated", "warn", "proven", "checked",
-                 "majority")
+                 "majority", "majority-strict")
 _CHOICE_FIELDS = {"plan_on": PLAN_ON_MODES}
 
 

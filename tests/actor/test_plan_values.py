@@ -232,3 +232,22 @@ def test_majority_lets_a_mean_sent_without_the_variance_stand():
     assert free_share_bound(ab, p.eps)[1][0] == pytest.approx(0.21 / (0.21 + 0.199 ** 2))
     actor.decoder.add(ab)
     assert actor.free_share().tolist() == [[0.0] * 4, [1.0] * 4]
+
+
+def test_majority_strict_tests_a_mean_sent_without_the_variance_by_the_box():
+    from actor.node import ActorLogic
+    from common.codebook import default_codebook
+    from common.codec import PayloadFormat
+    from common.constraints import Abstraction
+
+    p = Params(start=(0, 0), goal=(1, 3), plan_on="majority-strict")
+    actor = ActorLogic(params=p, codebook=default_codebook(), fmt=PayloadFormat.from_params(p),
+                       map_shape=(2, 4), selection=None)
+    # 0.7 over 4 cells: V <= 0.21, k = 0.199: q = 0.84, no majority; 0.9: q = 0.36
+    actor.decoder.add(Abstraction(theta=0, cells=np.arange(8),
+                                  group=np.array([0, 0, 0, 0, 1, 1, 1, 1]),
+                                  mean=[0.7, 0.9], variance=None))
+    q = actor.free_share()
+    assert q[0].tolist() == pytest.approx([0.21 / (0.21 + 0.199 ** 2)] * 4)
+    assert q[1].tolist() == pytest.approx([0.09 / (0.09 + 0.399 ** 2)] * 4)
+    assert q[0, 0] > 0.5 > q[1, 0]
