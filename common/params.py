@@ -78,12 +78,14 @@ class Params:
     # The encoder skips candidates its lower bound proves cannot win (sensor.encoder,
     # "Pruning"); the choice is the exhaustive search's. False decodes every candidate.
     encoder_prune: bool = True
-    # Deviation, on by default: what the planner prices (actor.plan_values). "warn" prices
-    # every cell Sensor data cover (and the Actor has not seen) at least at the prior 0.5:
-    # the data may warn of walls but never make ground look cheaper than unknown ground;
-    # "decode" is the paper's xhat alone (with avoid_observed_obstacles, the planner of
-    # the committed Tables 1-2) (docs/design.md, "Planning under compression uncertainty").
-    plan_on: str = "warn"
+    # Deviation, on by default: what the planner prices (actor.plan_values). "majority"
+    # prices every cell Sensor data cover (and the Actor has not seen) at least at the
+    # prior 0.5 (the data may warn of walls but never make ground look cheaper than
+    # unknown ground), and keeps an unproven wall only where the mean and variance prove
+    # most of its window blocked (Cantelli's inequality); "decode" is the paper's xhat
+    # alone (with avoid_observed_obstacles, the planner of the committed Tables 1-2)
+    # (docs/design.md, "Planning under compression uncertainty"; docs/results.md).
+    plan_on: str = "majority"
 
     def __post_init__(self) -> None:
         _check(self)

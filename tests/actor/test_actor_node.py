@@ -67,8 +67,9 @@ def test_a_round_0_payload_from_another_start_is_reported_and_still_used(caplog)
 
 
 def test_plan_avoids_an_obstacle_the_actor_saw_when_everything_looks_blocked() -> None:
-    """A coarse mean 0.75 > eps over the whole 7 x 7 map makes every route look blocked;
-    the Actor has seen (0, 1) is a real obstacle and (1, 0) free."""
+    """A coarse mean 0.75 > eps over the whole 7 x 7 map makes every route look blocked
+    (variance 0.05: at most 45 % of it free by Cantelli's bound, a wall for the default
+    planner too); the Actor has seen (0, 1) is a real obstacle and (1, 0) free."""
     base = Params(start=(0, 0), goal=(0, 6), T=5, actor_view=3)
     for avoid, second in ((True, (1, 0)), (False, (0, 1))):
         p = base.replace(avoid_observed_obstacles=avoid)
@@ -79,7 +80,7 @@ def test_plan_avoids_an_obstacle_the_actor_saw_when_everything_looks_blocked() -
         assert a.observed_blocked.sum() == 1 and a.observed_blocked[0, 1]
         a.plan(0, [1])
         msg = SensorMessage(sensor_id=1, t=0, position=(3, 3), theta=10,
-                            mean=np.full(1, 0.75), variance=np.full(1, 0.1))
+                            mean=np.full(1, 0.75), variance=np.full(1, 0.05))
         assert a.receive("s/1", encode_message(msg, CB, fmt)) is Verdict.ACCEPTED
         a.close_round()
         assert a.estimate()[0, 2] > p.eps  # the straight route looks blocked too

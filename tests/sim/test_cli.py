@@ -39,7 +39,7 @@ def test_sim_json_has_the_documented_keys(tmp_path, boston_path) -> None:
     for tpl in d["templates"].values():
         assert len(tpl["sent"]) == 7 and sum(tpl["counts"].values()) == 7  # T + 1
         assert [m[0] for m in tpl["sent"]] == list(range(7))
-    assert d["sentence"].startswith("cost ") and s["plan_on"] == "warn"
+    assert d["sentence"].startswith("cost ") and s["plan_on"] == "majority"
     assert (tmp_path / "diagnosis.png").stat().st_size > 1000
     assert json.loads((tmp_path / "summary.json").read_text())["diagnosis"] == d
 
