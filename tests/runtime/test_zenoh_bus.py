@@ -188,10 +188,14 @@ def test_wire_overhead_of_a_sensor_payload_meets_the_16_byte_target() -> None:
 def test_shorter_sequence_numbers_save_two_bytes() -> None:
     # keep-alives only ever add bytes, and a loaded machine that stalls a round trip past
     # the keep-alive period adds one (up to ~1 B per message, measured): the least of
-    # three measurements of each is the framing itself
-    overhead32 = min(measure_framing("s/1", 160)[0] for _ in range(3))
-    runs16 = [measure_framing("s/1", 160, ZenohSettings(sn_resolution="16bit"))
-              for _ in range(3)]
+    # five measurements of each is the framing itself (three of the 32-bit runs in a row
+    # measured 16 B, not 15, once, on a machine running two experiments besides). The
+    # two kinds alternate, so a loaded spell falls on both.
+    runs32, runs16 = [], []
+    for _ in range(5):
+        runs32.append(measure_framing("s/1", 160))
+        runs16.append(measure_framing("s/1", 160, ZenohSettings(sn_resolution="16bit")))
+    overhead32 = min(r[0] for r in runs32)
     overhead16, est16 = min(r[0] for r in runs16), runs16[0][1]
     assert est16 == framing_bytes("s/1", 160, sn_resolution="16bit") == 14
     # 2 B less per message
