@@ -58,13 +58,13 @@ Modes (``docs/design.md``, "Planning under compression uncertainty"):
     at the prior 0.5, as if nothing had been sent. Proved walls (``lower > eps``) stay
     walls; every other Sensor-informed cell is priced as ``warn`` prices it. A payload
     sent without the variance cannot be tested so: its means above ``eps`` stand (free
-    share 0, ``ActorLogic.free_share``), as with ``warn``.
+    share 0, ``ActorLogic.free_share``), as with ``warn``. A window that is mostly wall
+    keeps its claim (a corridor under a mean of 6/7 stays hidden); a mixed window whose
+    mean is just above ``eps`` hides no route.
 ``majority-strict``
     As ``majority``, but a payload sent without the variance is tested by the box's
     spread bound ``V_i <= m_i (1 - m_i)`` (a whole-window mean needs ``m_i >= 0.854`` for a
-    majority). A window
-    that is mostly wall keeps its claim (a corridor under a mean of 6/7 stays hidden); a
-    mixed window whose mean is just above ``eps`` hides no route.
+    majority).
 ``lower``
     The optimistic bound: the values are ``lower`` (the least each cell can be).
 ``calibrated``
@@ -109,7 +109,7 @@ def plan_values(mode: str, xhat: np.ndarray, lower: np.ndarray, upper: np.ndarra
     """The ``(H, W)`` values whose Eq. (cell_cost) the planner minimises (see module).
     The calibrated modes, ``warn``, ``proven`` and ``majority`` need ``sensed`` (bool:
     Sensor data cover the cell, the Actor has not seen it) and ``seen`` (bool: the Actor
-    observed it exactly); ``majority`` also ``free_share`` (per cell, the least bound
+    observed it exactly); the majority modes also ``free_share`` (per cell, the least bound
     :func:`common.uncertainty.free_share_bound` of a compressed cell containing it; 1
     where none does)."""
     if mode == "decode":
