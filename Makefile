@@ -36,9 +36,13 @@ install-test: $(TEST_STAMP)
 demo: $(STAMP)
 	$(BIN)/tde demo $(DEMO_ARGS)
 
+# The tests that start no processes, sessions, vehicles or namespaces run on every core
+# (pytest-xdist); the rest, which time real processes and links, one at a time after.
+PURE := not system and not zenoh and not mavlink and not netns
 test: $(TEST_STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto -m "$(PURE)"
+	$(BIN)/python -m pytest -m "not ($(PURE))"
 
 # Build deploy/Containerfile and run the container missions (root and podman; skips
 # with one line when they are missing). docs/deployment.md, "Containers".
